@@ -1,0 +1,15 @@
+"""Errors of the ballbot packages that a user can cause and fix (bad files, bad parameters)."""
+
+from __future__ import annotations
+
+
+class BallbotError(Exception):
+    """Base class: a problem the user can fix. Commands print it as one line and exit non-zero."""
+
+
+class ConfigError(BallbotError, ValueError):
+    """A configuration value, key or file is invalid. The message names the offending field."""
+
+
+class BagError(BallbotError):
+    """A bag cannot be read or written."""

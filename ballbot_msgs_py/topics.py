@@ -1,0 +1,46 @@
+"""Topic names and frame ids of the ballbot graph: the one place they are spelled.
+
+Every name is relative to the robot's namespace (``/robot1/...`` when the orchestrator sets one),
+except the graph-global ones (``/clock``, ``/diagnostics``, ``/goal_pose``).
+
+========================================  ==============================  ===================
+topic                                     type                            publisher
+========================================  ==============================  ===================
+``/clock``                                rosgraph_msgs/Clock             sim_node
+``ballbot/measurement``                   sensor_msgs/JointState          sim_node
+``ballbot/ground_truth/odom``             nav_msgs/Odometry               sim_node
+``ballbot/ground_truth/state``            sensor_msgs/JointState          sim_node
+``ballbot/wheel_torque_cmd``              sensor_msgs/JointState          nmpc_node
+``ballbot/estimate``                      sensor_msgs/JointState          eso_node
+``ballbot/odom``                          nav_msgs/Odometry               eso_node
+``ballbot/obstacles``                     visualization_msgs/MarkerArray  obstacles_node
+``ballbot/plan``                          nav_msgs/Path                   orchestrator/planner
+``ballbot/nmpc/predicted_path``           nav_msgs/Path                   nmpc_node
+``/diagnostics``                          diagnostic_msgs/DiagnosticArray every node
+========================================  ==============================  ===================
+"""
+
+from __future__ import annotations
+
+CLOCK = "/clock"
+DIAGNOSTICS = "/diagnostics"
+GOAL_POSE = "/goal_pose"
+
+MEASUREMENT = "ballbot/measurement"
+GROUND_TRUTH_ODOM = "ballbot/ground_truth/odom"
+GROUND_TRUTH_STATE = "ballbot/ground_truth/state"
+WHEEL_TORQUE_CMD = "ballbot/wheel_torque_cmd"
+ESTIMATE = "ballbot/estimate"
+ODOM = "ballbot/odom"
+OBSTACLES = "ballbot/obstacles"
+PLAN = "ballbot/plan"
+PREDICTED_PATH = "ballbot/nmpc/predicted_path"
+CMD_VEL = "ballbot/cmd_vel"
+
+ODOM_FRAME = "odom"
+BASE_FRAME = "base_link"
+
+#: Generalized-coordinate names, in the order of q = [x, y, phi_x, phi_y, phi_z].
+COORDINATE_NAMES = ("x", "y", "phi_x", "phi_y", "phi_z")
+#: Omniwheel joint names, in the order of u = [tau_1, tau_2, tau_3].
+WHEEL_NAMES = ("wheel_1", "wheel_2", "wheel_3")

@@ -1,0 +1,25 @@
+"""Test-session isolation: one private ROS domain, localhost discovery, no leftover processes."""
+
+from __future__ import annotations
+
+import pytest
+
+from tests.ros_harness import NodeProcess, assert_no_leftovers, isolate_environment
+
+DOMAIN_ID = isolate_environment()
+
+
+@pytest.fixture
+def node_processes():
+    """Yield a list to append NodeProcess objects to; all are stopped after the test."""
+    procs: list[NodeProcess] = []
+    yield procs
+    for proc in procs:
+        proc.stop()
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _no_leftover_processes():
+    yield
+    NodeProcess.stop_all()
+    assert_no_leftovers()
