@@ -1,0 +1,324 @@
+"""``orchestrate.py run``: start the graph of one scenario, watch it, stop it, summarize it.
+
+Order of events:
+
+1. Validate the scenario and options (one line and exit 2 on any problem).
+2. Start the orchestrator's own node (:class:`~ballbot_msgs_py.run_monitor.RunMonitor`): it
+   publishes each robot's plan and the scenario text, latched.
+3. With ``--bag``, start the recorder and give it a moment to come up.
+4. Start, per robot, the obstacle node, the ESO and the controller, and wait until each
+   controller subscribes to its plan. Then start the simulator, which drives sim time.
+5. Watch: the simulator's clean exit (exit code 0 at the end of ``duration``) ends the run. Any
+   other child's exit, or the simulator's with a non-zero code, is a failure: the node and its
+   exit code are named. Ctrl-C or SIGTERM stop the run.
+6. Stop the nodes, then the recorder (which finalizes the bag), write ``summary.json``.
+
+Exit codes: 0 completed with every node healthy (collision or not), 1 a node died or failed to
+start, 2 bad input, 130 interrupted.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+
+from ballbot_msgs_py.errors import BallbotError, ConfigError
+from ballbot_msgs_py.params import read_yaml_file
+from ballbot_msgs_py.supervisor import Supervisor, describe_exit
+
+REPO = Path(__file__).resolve().parent.parent
+CONFIG = REPO / "config"
+EXIT_OK, EXIT_NODE_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
+NODE_NAMES = ("sim_node", "eso_node", "nmpc_node", "obstacles_node")
+MODULES = {"sim_node": "ballbot_sim.sim_node", "eso_node": "ballbot_control.eso_node",
+           "nmpc_node": "ballbot_control.nmpc_node",
+           "obstacles_node": "ballbot_obstacles.obstacles_node"}
+DISCOVERY_RANGES = ("LOCALHOST", "SUBNET", "SYSTEM_DEFAULT", "OFF")
+READY_TIMEOUT_S = 60.0
+
+
+@dataclasses.dataclass(frozen=True)
+class RunOptions:
+    """Options of one run (the ``run`` subcommand's flags)."""
+
+    scenario_path: str
+    bag: str | None = None
+    out: str | None = None
+    realtime: bool = False
+    no_cbf: bool = False
+    no_disturbance_compensation: bool = False
+    params: str | None = None
+    domain_id: int | None = None
+    duration: float | None = None
+    discovery_range: str = "LOCALHOST"
+    progress: bool | None = None      # None: only on a TTY
+    quiet: bool = False
+
+
+def check_params_file(path: str) -> None:
+    """Refuse a ``--params`` file that does not exist or addresses no known node."""
+    data = read_yaml_file(path)
+    if data is None:
+        return
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: expected 'node_name: ros__parameters:' mappings")
+    for key in data:
+        name = str(key).rstrip("/").rsplit("/", 1)[-1]
+        if str(key) != "/**" and name not in NODE_NAMES and name != "**":
+            raise ConfigError(f"{path}: {key}: unknown node (known: {', '.join(NODE_NAMES)})")
+
+
+def node_argv(node: str, namespace: str, options: RunOptions, scenario_path: str,
+              duration: float) -> list[str]:
+    """Command line of one node: model + node parameter files, overrides, namespace."""
+    argv = [sys.executable, "-m", MODULES[node], "--params-file", str(CONFIG / "model.yaml")]
+    own = CONFIG / f"{node}.yaml"
+    if own.exists():
+        argv += ["--params-file", str(own)]
+    if options.params:
+        argv += ["--params-file", str(Path(options.params).resolve())]
+    overrides: list[str] = []
+    if node == "sim_node":
+        overrides += [f"scenario_file:={scenario_path}", f"duration:={duration!r}",
+                      f"realtime:={'true' if options.realtime else 'false'}"]
+    elif node == "obstacles_node":
+        overrides += [f"scenario_file:={scenario_path}"]
+    elif node == "nmpc_node":
+        if options.no_cbf:
+            overrides.append("use_cbf:=false")
+        if options.no_disturbance_compensation:
+            overrides.append("use_disturbance_compensation:=false")
+    for item in overrides:
+        argv += ["-p", item]
+    if namespace:
+        argv += ["--ros-args", "-r", f"__ns:=/{namespace.strip('/')}"]
+    return argv
+
+
+def recorder_argv(bag_dir: str) -> list[str]:
+    """The recorder of the bag issue, recording every topic."""
+    return [sys.executable, str(REPO / "orchestrate.py"), "record", "-o", bag_dir, "--all"]
+
+
+def child_env(options: RunOptions) -> dict[str, str]:
+    """Environment of every child (and of the orchestrator's own node)."""
+    env = dict(os.environ)
+    if options.domain_id is not None:
+        env["ROS_DOMAIN_ID"] = str(options.domain_id)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = options.discovery_range
+    env.pop("ROS_LOCALHOST_ONLY", None)
+    env["PYTHONUNBUFFERED"] = "1"
+    env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
+    return env
+
+
+class _Stop:
+    """Set by SIGINT/SIGTERM."""
+
+    def __init__(self):
+        self.signum: int | None = None
+
+    def __call__(self, signum, _frame):
+        self.signum = signum
+
+
+def _say(options: RunOptions, text: str) -> None:
+    if not options.quiet:
+        print(text, file=sys.stderr, flush=True)
+
+
+def run(options: RunOptions) -> int:
+    """Run one scenario; return the process exit code (see the module docstring)."""
+    from ballbot_obstacles.scenario import load_scenario
+    try:
+        scenario = load_scenario(options.scenario_path)
+        if options.params:
+            check_params_file(options.params)
+        if options.duration is not None and not options.duration > 0:
+            raise ConfigError(f"--duration: must be > 0 s, got {options.duration}")
+        if options.domain_id is not None and not 0 <= options.domain_id <= 232:
+            raise ConfigError(f"--domain-id: must be in 0..232, got {options.domain_id}")
+        if options.discovery_range not in DISCOVERY_RANGES:
+            raise ConfigError(f"--discovery-range: must be one of {', '.join(DISCOVERY_RANGES)}")
+        if options.bag and Path(options.bag).exists() and any(Path(options.bag).iterdir()):
+            raise ConfigError(f"--bag: {options.bag} exists and is not empty")
+    except BallbotError as exc:
+        print(f"orchestrate.py run: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    scenario_path = str(Path(options.scenario_path).resolve())
+    duration = options.duration if options.duration is not None else scenario.duration
+    env = child_env(options)
+    os.environ.update({k: env[k] for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE")
+                       if k in env})
+    out_dir = Path(options.out) if options.out else None
+    if out_dir is not None:
+        log_dir = out_dir / "logs"
+    elif options.bag:
+        log_dir = Path(options.bag).parent / (Path(options.bag).name + "_logs")
+    else:
+        log_dir = Path(os.environ.get("TMPDIR", "/tmp")) / f"ballbot_run_{os.getpid()}"
+    stop = _Stop()
+    old = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        return _run(scenario, scenario_path, duration, options, env, out_dir, log_dir, stop)
+    finally:
+        for s, handler in old.items():
+            signal.signal(s, handler)
+
+
+def _run(scenario, scenario_path, duration, options, env, out_dir, log_dir, stop) -> int:
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
+
+    from ballbot_msgs_py.run_metrics import build_summary
+    from ballbot_msgs_py.run_monitor import RunMonitor
+
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+    monitor = RunMonitor(scenario, Path(scenario_path).read_text())
+    executor = SingleThreadedExecutor()
+    executor.add_node(monitor)
+    spinner = threading.Thread(target=executor.spin, daemon=True)
+    spinner.start()
+    sup = Supervisor(log_dir, env=env, cwd=REPO)
+    recorder = None
+    nodes = []
+    failure: str | None = None
+    interrupted = False
+    wall0 = time.monotonic()
+    try:
+        if options.bag:
+            recorder = sup.start("recorder", recorder_argv(options.bag))
+            time.sleep(1.0)
+        for spec in scenario.robot_specs:
+            for node in ("obstacles_node", "eso_node", "nmpc_node"):
+                name = f"{spec.namespace}/{node}" if spec.namespace else node
+                nodes.append(sup.start(name, node_argv(node, spec.namespace, options,
+                                                       scenario_path, duration)))
+        failure = _wait_ready(monitor, scenario, sup, stop)
+        sim = None
+        if failure is None and stop.signum is None:
+            sim = sup.start("sim_node", node_argv("sim_node", "", options, scenario_path,
+                                                  duration))
+            nodes.append(sim)
+            _say(options, f"run {scenario.name}: {len(sup.children)} processes, "
+                          f"{duration:g} s of sim time, "
+                          f"{'real time' if options.realtime else 'lockstep'}; logs in {log_dir}")
+            failure = _watch(monitor, sup, sim, stop, options, wall0)
+        interrupted = stop.signum is not None and failure is None
+        time.sleep(0.3)                     # let the last ground truth arrive
+    finally:
+        sup.stop_all(timeout=1.5, order=[c for c in reversed(nodes)])
+        if recorder is not None:
+            sup.stop(recorder, timeout=4.0)
+        wall = time.monotonic() - wall0
+        truth, est, diags = monitor.snapshot()
+        executor.shutdown(timeout_sec=1.0)
+        monitor.destroy_node()
+        rclpy.try_shutdown()
+    summary = build_summary(scenario, truth, est, diags, wall)
+    summary["status"] = "failed" if failure else ("interrupted" if interrupted else "completed")
+    summary["mode"] = "realtime" if options.realtime else "lockstep"
+    summary["cbf"] = not options.no_cbf
+    summary["disturbance_compensation"] = not options.no_disturbance_compensation
+    if failure:
+        summary["failure"] = failure
+    if out_dir is not None:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    if options.progress is not False and sys.stderr.isatty():
+        print(file=sys.stderr)
+    if not options.quiet:
+        print(format_table(summary))
+    if failure:
+        print(f"orchestrate.py run: error: {failure}", file=sys.stderr)
+        return EXIT_NODE_FAILED
+    if interrupted:
+        print("orchestrate.py run: interrupted; nodes stopped"
+              + (", bag finalized" if options.bag else ""), file=sys.stderr)
+        return EXIT_INTERRUPTED
+    return EXIT_OK
+
+
+def _death(child) -> str:
+    tail = child.log_tail(3)
+    text = f"node {child.name} died ({describe_exit(child.poll())})"
+    return text + (f"; last log lines:\n{tail}" if tail else "")
+
+
+def _wait_ready(monitor, scenario, sup, stop) -> str | None:
+    """Wait until every controller subscribes to its plan; a child's exit is a failure."""
+    deadline = time.monotonic() + READY_TIMEOUT_S
+    while time.monotonic() < deadline and stop.signum is None:
+        dead = sup.exited()
+        if dead:
+            return _death(dead[0])
+        if all(monitor.plan_subscribers(s.namespace, "nmpc_node") for s in scenario.robot_specs):
+            return None
+        time.sleep(0.05)
+    if stop.signum is not None:
+        return None
+    return f"the controllers did not subscribe to their plans within {READY_TIMEOUT_S:g} s"
+
+
+def _watch(monitor, sup, sim, stop, options, wall0) -> str | None:
+    """Until the simulator ends: progress line, failure detection."""
+    show = options.progress if options.progress is not None else sys.stderr.isatty()
+    last_print = 0.0
+    while stop.signum is None:
+        for child in sup.children:
+            code = child.poll()
+            if code is None:
+                continue
+            if child is sim and code == 0:
+                return None
+            return _death(child)
+        now = time.monotonic()
+        if show and now - last_print > 0.25:
+            t_sim, wall = monitor.sim_time(), now - wall0
+            print(f"\r  sim {t_sim:7.2f} s   wall {wall:7.2f} s   RTF "
+                  f"{t_sim / wall if wall > 0 else 0:5.2f}", end="", file=sys.stderr, flush=True)
+            last_print = now
+        time.sleep(0.02)
+    return None
+
+
+def _fmt(value, unit="") -> str:
+    if value is None:
+        return "n/a"
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, float):
+        return f"{value:.3f}{unit}"
+    return f"{value}{unit}"
+
+
+def format_table(summary: dict) -> str:
+    """The compact end-of-run table."""
+    solve = summary.get("nmpc_solve_ms") or {}
+    eso = summary.get("eso_rmse") or {}
+    rows = [
+        ("scenario", summary["scenario"]), ("status", summary.get("status", "")),
+        ("sim / wall time", f"{_fmt(summary['sim_time_s'], ' s')} / "
+                            f"{_fmt(summary['wall_time_s'], ' s')} "
+                            f"(RTF {_fmt(summary['real_time_factor'])})"),
+        ("min clearance", _fmt(summary["min_clearance_m"], " m")),
+        ("collision", _fmt(summary["collision"])),
+        ("final error", _fmt(summary["final_error_m"], " m")),
+        ("tracking RMSE", _fmt(summary["tracking_rmse_m"], " m")),
+        ("max tilt", _fmt(summary["max_tilt_deg"], " deg")),
+        ("ESO RMSE", f"{_fmt(eso.get('angles_deg'), ' deg')}, "
+                     f"{_fmt(eso.get('rates_deg_s'), ' deg/s')}"),
+        ("NMPC solve", f"median {_fmt(solve.get('median'))} / p95 {_fmt(solve.get('p95'))} / "
+                       f"max {_fmt(solve.get('max'))} ms"),
+        ("fallbacks / deadline misses", f"{_fmt(summary['solver_fallbacks'])} / "
+                                        f"{_fmt(summary['deadline_misses'])}"),
+    ]
+    width = max(len(k) for k, _ in rows)
+    return "\n".join(f"  {k:<{width}}  {v}" for k, v in rows)

@@ -1,0 +1,166 @@
+"""Start node processes, watch them, and stop them all: the orchestrator's process supervision.
+
+Pure standard library (no rclpy). Every child runs in its own session (process group), with its
+stdout/stderr in ``LOG_DIR/<name>.log``, so that stopping a child also stops anything it spawned
+and a terminal Ctrl-C reaches only the orchestrator, which then stops the children in order.
+
+Stopping escalates per process group: SIGINT (the nodes' clean shutdown), then SIGTERM, then
+SIGKILL, and finally SIGKILL to the group again so no grandchild survives.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import signal
+import subprocess
+import time
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+
+def describe_exit(returncode: int | None) -> str:
+    """``'exit code 3'`` or ``'killed by SIGKILL (exit code -9)'``."""
+    if returncode is None:
+        return "still running"
+    if returncode < 0:
+        try:
+            name = signal.Signals(-returncode).name
+        except ValueError:
+            name = f"signal {-returncode}"
+        return f"killed by {name} (exit code {returncode})"
+    return f"exit code {returncode}"
+
+
+@dataclasses.dataclass
+class Child:
+    """One supervised process.
+
+    Attributes
+    ----------
+    name : str
+        Human name used in messages (e.g. ``nmpc_node`` or ``robot1/nmpc_node``).
+    argv : list of str
+        The command line.
+    popen : subprocess.Popen
+    log_path : Path or None
+        Where its stdout and stderr go.
+    """
+
+    name: str
+    argv: list[str]
+    popen: subprocess.Popen
+    log_path: Path | None = None
+
+    @property
+    def pid(self) -> int:
+        return self.popen.pid
+
+    def poll(self) -> int | None:
+        return self.popen.poll()
+
+    def log_tail(self, lines: int = 5) -> str:
+        """Last ``lines`` lines of the child's log ('' when there is none)."""
+        if self.log_path is None or not self.log_path.exists():
+            return ""
+        text = self.log_path.read_text(errors="replace").strip().splitlines()
+        return "\n".join(text[-lines:])
+
+
+class Supervisor:
+    """A set of child processes started, watched and stopped together.
+
+    Parameters
+    ----------
+    log_dir : path or None
+        Directory for ``<name>.log`` files; None sends output to ours.
+    env : mapping, optional
+        Environment of every child (default: ours).
+    cwd : path, optional
+        Working directory of every child.
+    """
+
+    def __init__(self, log_dir: str | Path | None = None, env: Mapping[str, str] | None = None,
+                 cwd: str | Path | None = None):
+        self.log_dir = Path(log_dir) if log_dir is not None else None
+        if self.log_dir is not None:
+            self.log_dir.mkdir(parents=True, exist_ok=True)
+        self.env = dict(os.environ if env is None else env)
+        self.cwd = cwd
+        self.children: list[Child] = []
+
+    def start(self, name: str, argv: Sequence[str], env: Mapping[str, str] | None = None) -> Child:
+        """Start ``argv`` as its own process group; return the :class:`Child`."""
+        full_env = dict(self.env)
+        if env:
+            full_env.update(env)
+        log_path = None
+        if self.log_dir is not None:
+            log_path = self.log_dir / (name.strip("/").replace("/", "__") + ".log")
+            out = open(log_path, "wb")
+        else:
+            out = None
+        try:
+            popen = subprocess.Popen(list(argv), cwd=self.cwd, env=full_env, stdout=out,
+                                     stderr=subprocess.STDOUT if out is not None else None,
+                                     stdin=subprocess.DEVNULL, start_new_session=True)
+        finally:
+            if out is not None:
+                out.close()
+        child = Child(name, list(argv), popen, log_path)
+        self.children.append(child)
+        return child
+
+    def running(self) -> list[Child]:
+        return [c for c in self.children if c.poll() is None]
+
+    def exited(self) -> list[Child]:
+        """Children that have ended, in start order."""
+        return [c for c in self.children if c.poll() is not None]
+
+    def stop(self, child: Child, timeout: float = 3.0) -> int | None:
+        """Stop one child's process group (SIGINT, SIGTERM, SIGKILL); return its exit code."""
+        self._stop_group([child], timeout)
+        return child.poll()
+
+    def stop_all(self, timeout: float = 3.0, order: Sequence[Child] | None = None) -> None:
+        """Stop every child (in reverse start order by default) within about ``timeout`` + 2 s."""
+        children = list(reversed(self.children)) if order is None else list(order)
+        self._stop_group(children, timeout)
+
+    @staticmethod
+    def _signal_group(child: Child, sig: int) -> None:
+        try:
+            os.killpg(child.pid, sig)
+        except (ProcessLookupError, PermissionError):
+            pass
+
+    def _stop_group(self, children: Sequence[Child], timeout: float) -> None:
+        """Escalate signals to all ``children`` at once, so the total wait is bounded."""
+        for sig, wait in ((signal.SIGINT, timeout), (signal.SIGTERM, 1.0), (signal.SIGKILL, 1.0)):
+            alive = [c for c in children if c.poll() is None]
+            if not alive:
+                break
+            for c in alive:
+                self._signal_group(c, sig)
+            deadline = time.monotonic() + wait
+            while time.monotonic() < deadline and any(c.poll() is None for c in alive):
+                time.sleep(0.02)
+        for c in children:  # grandchildren left in the group, and reap
+            self._signal_group(c, signal.SIGKILL)
+            try:
+                c.popen.wait(1.0)
+            except subprocess.TimeoutExpired:
+                pass
+
+
+def wait_any(children: Sequence[Child], timeout: float) -> Child | None:
+    """Wait up to ``timeout`` s for any of ``children`` to exit; return it, or None."""
+    deadline = time.monotonic() + timeout
+    while True:
+        for c in children:
+            if c.poll() is not None:
+                return c
+        if time.monotonic() >= deadline:
+            return None
+        time.sleep(0.02)
