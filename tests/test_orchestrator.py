@@ -1,0 +1,137 @@
+"""The orchestrator: process supervision, CLI errors, and a node killed in a real run."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+
+from ballbot_msgs_py.supervisor import Supervisor, describe_exit, wait_any
+from tests.ros_harness import REPO
+
+ORCH = [sys.executable, str(REPO / "orchestrate.py")]
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:  # a zombie is dead for our purposes
+        return Path(f"/proc/{pid}/stat").read_text().split(")")[-1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def _script(tmp_path: Path, name: str, body: str) -> list[str]:
+    path = tmp_path / f"{name}.py"
+    path.write_text(textwrap.dedent(body))
+    return [sys.executable, str(path)]
+
+
+# --- supervision with stand-in children (tests of the supervisor itself) -------------------------
+
+def test_stop_all_escalates_and_kills_grandchildren(tmp_path):
+    sup = Supervisor(tmp_path / "logs")
+    stubborn = sup.start("stubborn", _script(tmp_path, "stubborn", """
+        import signal, time
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        print("ready", flush=True)
+        time.sleep(60)
+    """))
+    parent = sup.start("parent", _script(tmp_path, "parent", f"""
+        import subprocess, sys, time
+        child = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+        open({str(tmp_path / 'grandchild.pid')!r}, "w").write(str(child.pid))
+        time.sleep(60)
+    """))
+    polite = sup.start("polite", [sys.executable, "-c", "import time; time.sleep(60)"])
+    deadline = time.monotonic() + 10
+    while not (tmp_path / "grandchild.pid").exists() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    grandchild = int((tmp_path / "grandchild.pid").read_text())
+    while "ready" not in (stubborn.log_tail() or "") and time.monotonic() < deadline:
+        time.sleep(0.05)
+    t0 = time.monotonic()
+    sup.stop_all(timeout=1.0)
+    elapsed = time.monotonic() - t0
+    assert polite.poll() == -signal.SIGINT or polite.poll() == 130 or polite.poll() == 1
+    assert stubborn.poll() == -signal.SIGKILL          # ignored SIGINT and SIGTERM
+    assert elapsed < 6.0
+    time.sleep(0.2)
+    for pid in (stubborn.pid, parent.pid, polite.pid, grandchild):
+        assert not _alive(pid), f"pid {pid} survived"
+
+
+def test_wait_any_reports_the_dead_child_and_its_exit_code(tmp_path):
+    sup = Supervisor(tmp_path / "logs")
+    sleeper = sup.start("sleeper", [sys.executable, "-c", "import time; time.sleep(60)"])
+    crasher = sup.start("crasher", [sys.executable, "-c",
+                                    "import sys; print('boom: bad thing'); sys.exit(3)"])
+    dead = wait_any(sup.children, timeout=20)
+    assert dead is crasher and dead.poll() == 3
+    assert describe_exit(dead.poll()) == "exit code 3"
+    assert "boom: bad thing" in dead.log_tail()
+    os.kill(sleeper.pid, signal.SIGKILL)
+    assert wait_any([sleeper], timeout=10) is sleeper
+    assert describe_exit(sleeper.poll()) == "killed by SIGKILL (exit code -9)"
+    sup.stop_all()
+
+
+# --- CLI ------------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("command", ["run", "report", "demo", "record", "play", "info"])
+def test_every_subcommand_has_help(command):
+    res = subprocess.run(ORCH + [command, "--help"], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 0, res.stderr
+    assert "usage:" in res.stdout.lower()
+
+
+@pytest.mark.parametrize("content, expected", [
+    (None, "no such file"),
+    ("name: x\nduration: [1\n", "not valid YAML"),
+    ("name: x\nduration: 5\ninitial_state: [0, 0, 0, 0, 0]\n", "reference"),
+    ("name: x\nduration: 5\ninitial_state: [0, 0, 0, 0, 0]\nreference: external\n"
+     "obstacles:\n  - {position: [1, 1], velocity: [0, 0], radius: -0.3}\n", "radius"),
+    ("name: x\nduration: 5\nbogus: 1\ninitial_state: [0, 0, 0, 0, 0]\nreference: external\n",
+     "bogus"),
+])
+def test_bad_scenario_is_one_line_and_nonzero(tmp_path, content, expected):
+    path = tmp_path / "scenario.yaml"
+    if content is not None:
+        path.write_text(content)
+    res = subprocess.run(ORCH + ["run", str(path)], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and expected in lines[0], res.stderr
+    assert "Traceback" not in res.stderr + res.stdout
+
+
+def test_bad_params_file_and_options_are_refused(tmp_path):
+    params = tmp_path / "params.yaml"
+    params.write_text("nmcp_node:\n  ros__parameters:\n    use_cbf: false\n")
+    scenario = str(REPO / "config" / "scenarios" / "paper_static.yaml")
+    for extra, expected in ((["--params", str(params)], "nmcp_node: unknown node"),
+                            (["--duration", "-1"], "--duration"),
+                            (["--domain-id", "999"], "--domain-id")):
+        res = subprocess.run(ORCH + ["run", scenario, *extra], capture_output=True, text=True,
+                             timeout=60)
+        assert res.returncode == 2 and expected in res.stderr, res.stderr
+        assert len(res.stderr.strip().splitlines()) == 1
+
+
+def test_report_of_a_non_bag_is_one_line(tmp_path):
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(os.urandom(4096))
+    for target in (tmp_path / "missing", tmp_path, junk):
+        res = subprocess.run(ORCH + ["report", str(target), "--out", str(tmp_path / "r")],
+                             capture_output=True, text=True, timeout=60)
+        assert res.returncode == 2, res.stderr
+        assert len(res.stderr.strip().splitlines()) == 1 and "Traceback" not in res.stderr
