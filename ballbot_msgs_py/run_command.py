@@ -28,6 +28,7 @@ import threading
 import time
 from pathlib import Path
 
+from ballbot_msgs_py import topics
 from ballbot_msgs_py.errors import BallbotError, ConfigError
 from ballbot_msgs_py.params import read_yaml_file
 from ballbot_msgs_py.supervisor import Supervisor, describe_exit
@@ -75,8 +76,11 @@ def check_params_file(path: str) -> None:
 
 
 def node_argv(node: str, namespace: str, options: RunOptions, scenario_path: str,
-              duration: float) -> list[str]:
-    """Command line of one node: model + node parameter files, overrides, namespace."""
+              duration: float, others: tuple = ()) -> list[str]:
+    """Command line of one node: model + node parameter files, overrides, namespace.
+
+    ``others`` are the other robots' RobotSpecs: the obstacle node tracks their ``ballbot/odom``.
+    """
     argv = [sys.executable, "-m", MODULES[node], "--params-file", str(CONFIG / "model.yaml")]
     own = CONFIG / f"{node}.yaml"
     if own.exists():
@@ -89,6 +93,10 @@ def node_argv(node: str, namespace: str, options: RunOptions, scenario_path: str
                       f"realtime:={'true' if options.realtime else 'false'}"]
     elif node == "obstacles_node":
         overrides += [f"scenario_file:={scenario_path}"]
+        if others:
+            odoms = [f"/{o.namespace.strip('/')}/{topics.ODOM}" for o in others]
+            overrides += [f"tracked_odometry_topics:={json.dumps(odoms)}",
+                          f"tracked_radii:={json.dumps([float(o.radius) for o in others])}"]
     elif node == "nmpc_node":
         if options.no_cbf:
             overrides.append("use_cbf:=false")
@@ -199,8 +207,9 @@ def _run(scenario, scenario_path, duration, options, env, out_dir, log_dir, stop
         for spec in scenario.robot_specs:
             for node in ("obstacles_node", "eso_node", "nmpc_node"):
                 name = f"{spec.namespace}/{node}" if spec.namespace else node
+                others = tuple(o for o in scenario.robot_specs if o is not spec)
                 nodes.append(sup.start(name, node_argv(node, spec.namespace, options,
-                                                       scenario_path, duration)))
+                                                       scenario_path, duration, others)))
         failure = _wait_ready(monitor, scenario, sup, stop)
         sim = None
         if failure is None and stop.signum is None:

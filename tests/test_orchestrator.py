@@ -135,3 +135,72 @@ def test_report_of_a_non_bag_is_one_line(tmp_path):
                              capture_output=True, text=True, timeout=60)
         assert res.returncode == 2, res.stderr
         assert len(res.stderr.strip().splitlines()) == 1 and "Traceback" not in res.stderr
+
+
+# --- a real run: kill one node mid-run -------------------------------------------------------------
+
+def _pids_of(module: str) -> list[int]:
+    """Pids of ``python -m module`` processes of this test session's ROS domain."""
+    marker = f"ROS_DOMAIN_ID={os.environ['ROS_DOMAIN_ID']}".encode()
+    found = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            cmd = (entry / "cmdline").read_bytes().split(b"\0")
+            env = (entry / "environ").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if b"-m" in cmd and module.encode() in cmd and marker in env:
+            found.append(int(entry.name))
+    return found
+
+
+def _wait_for(predicate, timeout):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(0.1)
+    return predicate()
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize("victim", ["ballbot_control.eso_node", "ballbot_sim.sim_node"])
+def test_killed_node_is_named_and_everything_stops(tmp_path, victim):
+    from mcap.reader import make_reader
+    from tests.ros_harness import assert_no_leftovers
+
+    bag = tmp_path / "bag"
+    scenario = str(REPO / "config" / "scenarios" / "paper_static.yaml")
+    proc = subprocess.Popen(ORCH + ["run", scenario, "--bag", str(bag), "--out", str(tmp_path),
+                                    "--quiet"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    try:
+        sim = _wait_for(lambda: _pids_of("ballbot_sim.sim_node"), 90)
+        assert sim, "the simulator never started"
+        time.sleep(3.0)                                   # mid-run
+        assert proc.poll() is None, proc.communicate()
+        pids = _pids_of(victim)
+        assert len(pids) == 1
+        os.kill(pids[0], signal.SIGKILL)
+        t0 = time.monotonic()
+        _, err = proc.communicate(timeout=30)
+        elapsed = time.monotonic() - t0
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    name = victim.rsplit(".", 1)[-1]
+    assert proc.returncode == 1, err
+    assert elapsed < 5.0, f"orchestrator took {elapsed:.1f} s to exit"
+    assert f"node {name} died (killed by SIGKILL" in err
+    time.sleep(0.3)
+    assert_no_leftovers()
+    files = sorted(bag.glob("*.mcap"))
+    assert files, "no bag written"
+    with open(files[0], "rb") as f:
+        count = sum(1 for _ in make_reader(f).iter_messages())
+    assert count > 0
