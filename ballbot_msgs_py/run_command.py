@@ -200,38 +200,42 @@ def _run(scenario, scenario_path, duration, options, env, out_dir, log_dir, stop
     failure: str | None = None
     interrupted = False
     wall0 = time.monotonic()
+    t_sim_start = None
     try:
         if options.bag:
             recorder = sup.start("recorder", recorder_argv(options.bag))
-            time.sleep(1.0)
+            failure = _wait_recorder(monitor, recorder, stop)
         for spec in scenario.robot_specs:
             for node in ("obstacles_node", "eso_node", "nmpc_node"):
                 name = f"{spec.namespace}/{node}" if spec.namespace else node
                 others = tuple(o for o in scenario.robot_specs if o is not spec)
                 nodes.append(sup.start(name, node_argv(node, spec.namespace, options,
                                                        scenario_path, duration, others)))
-        failure = _wait_ready(monitor, scenario, sup, stop)
+        failure = failure or _wait_ready(monitor, scenario, sup, stop)
         sim = None
         if failure is None and stop.signum is None:
             sim = sup.start("sim_node", node_argv("sim_node", "", options, scenario_path,
                                                   duration))
             nodes.append(sim)
+            t_sim_start = time.monotonic()
             _say(options, f"run {scenario.name}: {len(sup.children)} processes, "
                           f"{duration:g} s of sim time, "
                           f"{'real time' if options.realtime else 'lockstep'}; logs in {log_dir}")
-            failure = _watch(monitor, sup, sim, stop, options, wall0)
+            failure = _watch(monitor, sup, sim, stop, options, t_sim_start)
         interrupted = stop.signum is not None and failure is None
         time.sleep(0.3)                     # let the last ground truth arrive
     finally:
-        sup.stop_all(timeout=1.5, order=[c for c in reversed(nodes)])
-        if recorder is not None:
-            sup.stop(recorder, timeout=4.0)
-        wall = time.monotonic() - wall0
+        t_end = time.monotonic()
+        # Everyone at once (bounded exit time); the recorder gets longer to finalize the bag.
+        sup.stop_all(timeout=1.5, order=list(reversed(nodes)) + ([recorder] if recorder else []),
+                     timeouts={"recorder": 3.0})
+        wall = t_end - (t_sim_start if t_sim_start is not None else wall0)
         truth, est, diags = monitor.snapshot()
         executor.shutdown(timeout_sec=1.0)
         monitor.destroy_node()
         rclpy.try_shutdown()
     summary = build_summary(scenario, truth, est, diags, wall)
+    summary["total_wall_time_s"] = time.monotonic() - wall0
     summary["status"] = "failed" if failure else ("interrupted" if interrupted else "completed")
     summary["mode"] = "realtime" if options.realtime else "lockstep"
     summary["cbf"] = not options.no_cbf
@@ -261,6 +265,18 @@ def _death(child) -> str:
     return text + (f"; last log lines:\n{tail}" if tail else "")
 
 
+def _wait_recorder(monitor, recorder, stop) -> str | None:
+    """Wait until the recorder subscribes to the (latched) scenario topic."""
+    deadline = time.monotonic() + READY_TIMEOUT_S
+    while time.monotonic() < deadline and stop.signum is None:
+        if recorder.poll() is not None:
+            return _death(recorder)
+        if monitor.scenario_recorded():
+            return None
+        time.sleep(0.05)
+    return None if stop.signum is not None else "the recorder did not start recording"
+
+
 def _wait_ready(monitor, scenario, sup, stop) -> str | None:
     """Wait until every controller subscribes to its plan; a child's exit is a failure."""
     deadline = time.monotonic() + READY_TIMEOUT_S
@@ -269,6 +285,9 @@ def _wait_ready(monitor, scenario, sup, stop) -> str | None:
         if dead:
             return _death(dead[0])
         if all(monitor.plan_subscribers(s.namespace, "nmpc_node") for s in scenario.robot_specs):
+            time.sleep(0.5)             # let the matches complete, then help volatile readers
+            monitor.republish_plans()
+            time.sleep(0.2)
             return None
         time.sleep(0.05)
     if stop.signum is not None:

@@ -119,6 +119,7 @@ class RunMonitor(Node):
         pub.publish(String(data=scenario_text))
         self._latched.append(pub)
         self.plan_topics: dict[str, str] = {}
+        self._plans: list[tuple] = []
         for spec in scenario.robot_specs:
             ns = spec.namespace
             self.truth[ns] = _Track()
@@ -126,8 +127,9 @@ class RunMonitor(Node):
             if spec.reference is not None:
                 topic = robot_topic(ns, topics.PLAN)
                 pub = self.create_publisher(Path, topic, LATCHED)
-                pub.publish(make_path(*plan_samples(spec.reference)))
-                self._latched.append(pub)
+                plan = make_path(*plan_samples(spec.reference))
+                pub.publish(plan)
+                self._plans.append((pub, plan))
                 self.plan_topics[ns] = topic
             self.create_subscription(JointState, robot_topic(ns, topics.GROUND_TRUTH_STATE),
                                      self._adder(self.truth[ns]), STREAM)
@@ -161,6 +163,16 @@ class RunMonitor(Node):
             return True
         return any(info.node_name == node_name
                    for info in self.get_subscriptions_info_by_topic(topic))
+
+    def scenario_recorded(self) -> bool:
+        """True when some other node (the recorder) subscribes to the scenario topic."""
+        return any(info.node_name != self.get_name()
+                   for info in self.get_subscriptions_info_by_topic(SCENARIO_TOPIC))
+
+    def republish_plans(self) -> None:
+        """Publish every plan again, for subscribers that are not transient local."""
+        for pub, plan in self._plans:
+            pub.publish(plan)
 
     def snapshot(self):
         """(truth, estimate, diagnostics) copies: {ns: (stamps, q, qd)}, {ns: ...}, list."""

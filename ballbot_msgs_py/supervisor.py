@@ -120,13 +120,53 @@ class Supervisor:
 
     def stop(self, child: Child, timeout: float = 3.0) -> int | None:
         """Stop one child's process group (SIGINT, SIGTERM, SIGKILL); return its exit code."""
-        self._stop_group([child], timeout)
+        self.stop_all(timeout, order=[child])
         return child.poll()
 
-    def stop_all(self, timeout: float = 3.0, order: Sequence[Child] | None = None) -> None:
-        """Stop every child (in reverse start order by default) within about ``timeout`` + 2 s."""
+    def stop_all(self, timeout: float = 3.0, order: Sequence[Child] | None = None,
+                 timeouts: Mapping[str, float] | None = None) -> None:
+        """Stop children at once: SIGINT to all, then per child SIGTERM and SIGKILL.
+
+        Parameters
+        ----------
+        timeout : float
+            Wall seconds a child gets after SIGINT before SIGTERM; one more second before SIGKILL.
+        order : sequence of Child, optional
+            The children to stop, signalled in this order (default: all, newest first).
+        timeouts : {name: seconds}, optional
+            Per-child SIGINT grace overriding ``timeout`` (e.g. longer for a recorder that
+            finalizes a file).
+        """
         children = list(reversed(self.children)) if order is None else list(order)
-        self._stop_group(children, timeout)
+        timeouts = dict(timeouts or {})
+        t0 = time.monotonic()
+        stage = {id(c): 0 for c in children}
+        for c in children:
+            if c.poll() is None:
+                self._signal_group(c, signal.SIGINT)
+        while True:
+            alive = [c for c in children if c.poll() is None]
+            if not alive:
+                break
+            now = time.monotonic() - t0
+            for c in alive:
+                grace = timeouts.get(c.name, timeout)
+                if stage[id(c)] == 0 and now >= grace:
+                    self._signal_group(c, signal.SIGTERM)
+                    stage[id(c)] = 1
+                elif stage[id(c)] == 1 and now >= grace + 1.0:
+                    self._signal_group(c, signal.SIGKILL)
+                    stage[id(c)] = 2
+            if all(stage[id(c)] == 2 for c in alive) and now > max(
+                    timeouts.get(c.name, timeout) for c in alive) + 2.0:
+                break
+            time.sleep(0.02)
+        for c in children:  # grandchildren left in the group, and reap
+            self._signal_group(c, signal.SIGKILL)
+            try:
+                c.popen.wait(1.0)
+            except subprocess.TimeoutExpired:
+                pass
 
     @staticmethod
     def _signal_group(child: Child, sig: int) -> None:
@@ -134,24 +174,6 @@ class Supervisor:
             os.killpg(child.pid, sig)
         except (ProcessLookupError, PermissionError):
             pass
-
-    def _stop_group(self, children: Sequence[Child], timeout: float) -> None:
-        """Escalate signals to all ``children`` at once, so the total wait is bounded."""
-        for sig, wait in ((signal.SIGINT, timeout), (signal.SIGTERM, 1.0), (signal.SIGKILL, 1.0)):
-            alive = [c for c in children if c.poll() is None]
-            if not alive:
-                break
-            for c in alive:
-                self._signal_group(c, sig)
-            deadline = time.monotonic() + wait
-            while time.monotonic() < deadline and any(c.poll() is None for c in alive):
-                time.sleep(0.02)
-        for c in children:  # grandchildren left in the group, and reap
-            self._signal_group(c, signal.SIGKILL)
-            try:
-                c.popen.wait(1.0)
-            except subprocess.TimeoutExpired:
-                pass
 
 
 def wait_any(children: Sequence[Child], timeout: float) -> Child | None:
