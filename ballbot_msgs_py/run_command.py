@@ -111,7 +111,8 @@ def node_argv(node: str, namespace: str, options: RunOptions, scenario_path: str
 
 def recorder_argv(bag_dir: str) -> list[str]:
     """The recorder of the bag issue, recording every topic."""
-    return [sys.executable, str(REPO / "orchestrate.py"), "record", "-o", bag_dir, "--all"]
+    return [sys.executable, str(REPO / "orchestrate.py"), "record", "-o", bag_dir, "--all",
+            "--poll-interval", "0.1"]
 
 
 def child_env(options: RunOptions) -> dict[str, str]:
