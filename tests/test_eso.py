@@ -1,0 +1,230 @@
+"""Pure tests of the Extended State Observer (ballbot_control/eso.py).
+
+Truths used: the characteristic polynomial of H (eq. 14) and Routh-Hurwitz; a direct numerical
+integration of the continuous observer (scipy solve_ivp); the semigroup property of an exact
+discretization; the true total disturbance f = -M^-1 (C qd + G) - M^-1 D of the simulated plant.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import scipy.integrate
+import scipy.signal
+
+from ballbot_control.errors import ConfigError, InputError
+from ballbot_control.eso import EsoConfig, ExtendedStateObserver, discretize
+from ballbot_sim.codegen_cache import compiled
+from ballbot_sim.dynamics import BallbotModel, ModelParams
+from tests.bench_eso import closed_loop
+
+
+@pytest.fixture(scope="module")
+def model():
+    return BallbotModel()
+
+
+@pytest.fixture(scope="module")
+def plant_step(model):
+    return compiled(model.rk4_function)
+
+
+# ---- configuration and Theorem 1 -------------------------------------------------------------
+@pytest.mark.parametrize("alphas", [(1.0, 1.0, 2.0), (4.1, 8.1, -1.5), (-4.1, 8.1, 1.5),
+                                    (4.1, 0.0, 1.5), (1.0, 2.0, 2.0)])
+def test_non_hurwitz_gains_are_refused(alphas):
+    a1, a2, a3 = alphas
+    with pytest.raises(ConfigError, match="alpha"):
+        EsoConfig(alpha_1=a1, alpha_2=a2, alpha_3=a3)
+
+
+@pytest.mark.parametrize("field,value", [("epsilon", 0.0), ("epsilon", -0.01),
+                                         ("sample_period", 0.0), ("measurement_hold", "cubic"),
+                                         ("alpha_1", math.nan)])
+def test_bad_config_names_the_field(field, value):
+    with pytest.raises(ConfigError, match=field):
+        EsoConfig(**{field: value})
+
+
+def test_routh_hurwitz_boundary():
+    # s^3 + a1 s^2 + a2 s + a3 is Hurwitz iff a1, a3 > 0 and a1 a2 > a3
+    EsoConfig(alpha_1=1.0, alpha_2=2.0 + 1e-6, alpha_3=2.0)
+    with pytest.raises(ConfigError):
+        EsoConfig(alpha_1=1.0, alpha_2=2.0 - 1e-6, alpha_3=2.0)
+
+
+def test_table1_poles():
+    cfg = EsoConfig()
+    expected = np.roots([1.0, 4.1, 8.1, 1.5]) / 0.01
+    assert np.allclose(np.sort_complex(cfg.poles()), np.sort_complex(expected))
+    assert np.allclose(sorted(np.abs(cfg.poles())), [20.55, 270.2, 270.2], rtol=1e-3)
+
+
+# ---- discretization --------------------------------------------------------------------------
+def _continuous(cfg, t_end, z0, y0, rate, v):
+    e = cfg.epsilon
+    a = np.array([cfg.alpha_1 / e, cfg.alpha_2 / e**2, cfg.alpha_3 / e**3])
+
+    def rhs(t, z):
+        err = y0 + rate * t - z[0]
+        return [z[1] + a[0] * err, z[2] + a[1] * err + v, a[2] * err]
+
+    sol = scipy.integrate.solve_ivp(rhs, (0.0, t_end), z0, method="Radau", rtol=1e-11, atol=1e-12)
+    return sol.y[:, -1]
+
+
+@pytest.mark.parametrize("dt", [0.001, 0.002, 0.005, 0.0137])
+def test_discretization_matches_continuous_observer(dt):
+    cfg = EsoConfig()
+    disc = discretize(cfg, dt)
+    z0 = np.array([0.1, -0.3, 2.0])
+    y0, y1, v = 0.12, 0.125, 0.7
+    z1 = disc.phi @ z0 + disc.g_y * y0 + disc.g_r * (y1 - y0) / dt + disc.g_v * v
+    ref = _continuous(cfg, dt, z0, y0, (y1 - y0) / dt, v)
+    assert np.allclose(z1, ref, rtol=1e-6, atol=1e-7 * np.abs(ref).max())
+
+
+def test_discretization_is_exact_and_stable_at_any_period():
+    cfg = EsoConfig()
+    for dt in (1e-4, 2e-3, 0.02, 0.5):
+        disc = discretize(cfg, dt)
+        eig = np.linalg.eigvals(disc.phi)
+        assert np.allclose(np.sort_complex(eig), np.sort_complex(np.exp(cfg.poles() * dt)),
+                           atol=1e-9)
+        assert np.max(np.abs(eig)) < 1.0
+        # a constant measurement with no input is a fixed point: z = [y, 0, 0]
+        fixed = np.array([0.3, 0.0, 0.0])
+        assert np.allclose(disc.phi @ fixed + disc.g_y * 0.3, fixed, atol=1e-9)
+
+
+def test_two_half_steps_equal_one_step_with_uneven_periods(model):
+    """Semigroup property; also exercises the per-period cache (irregular stamps)."""
+    cfg = EsoConfig()
+    one = ExtendedStateObserver(model, cfg)
+    two = ExtendedStateObserver(model, cfg)
+    q0 = np.array([0.0, 0.0, 0.02, -0.01, 0.1])
+    ramp = np.array([0.4, -0.2, 0.0, 0.0, 0.0])  # b(q) depends on the angles only
+    u = np.array([0.3, -0.2, 0.1])
+    for obs in (one, two):
+        obs.update(q0, u)
+        obs.update(q0 + ramp * 0.002, u, 0.002)
+    one.update(q0 + ramp * 0.0057, u, 0.0037)
+    two.update(q0 + ramp * 0.0041, u, 0.0021)
+    two.update(q0 + ramp * 0.0057, u, 0.0016)
+    a, b = one.estimate, two.estimate
+    for x, y in ((a.q1, b.q1), (a.q2, b.q2), (a.q3, b.q3)):
+        assert np.allclose(x, y, rtol=1e-8, atol=1e-9)
+    assert {round(p, 6) for p in two.cached_periods} >= {0.002, 0.0021, 0.0016}
+
+
+# ---- initialization and input checks ---------------------------------------------------------
+def test_first_measurement_initializes_with_zero_velocity_and_disturbance(model):
+    obs = ExtendedStateObserver(model)
+    q = np.array([1.0, -2.0, 0.05, -0.03, 0.7])
+    est = obs.update(q, np.array([1.0, 1.0, 1.0]))
+    assert np.array_equal(est.q1, q)
+    assert np.array_equal(est.q2, np.zeros(5)) and np.array_equal(est.q3, np.zeros(5))
+
+
+def test_non_finite_inputs_are_refused_and_leave_the_state(model):
+    obs = ExtendedStateObserver(model)
+    obs.update(np.zeros(5), np.zeros(3))
+    before = obs.estimate
+    with pytest.raises(InputError):
+        obs.update([0, 0, math.nan, 0, 0], np.zeros(3))
+    with pytest.raises(InputError):
+        obs.update(np.zeros(5), [0, math.inf, 0])
+    with pytest.raises(InputError):
+        obs.update(np.zeros(5), np.zeros(3), dt=0.0)
+    with pytest.raises(InputError):
+        obs.update(np.zeros(4), np.zeros(3))
+    assert np.array_equal(obs.estimate.q1, before.q1)
+    assert np.array_equal(obs.estimate.q2, before.q2)
+
+
+# ---- convergence to the total disturbance ----------------------------------------------------
+def _open_loop(model, plant_step, x0, u, d, duration, period=0.002):
+    obs = ExtendedStateObserver(model, EsoConfig(sample_period=period))
+    x = np.asarray(x0, dtype=float)
+    obs.update(x[:5], u)
+    rows = []
+    for _ in range(int(round(duration / period))):
+        for _ in range(2):
+            x = np.asarray(plant_step(x, u, d, period / 2)).ravel()
+        est = obs.update(x[:5], u)
+        f_true = model.known_acceleration(x) - np.linalg.solve(model.mass_matrix(x[:5]), d)
+        rows.append((x, est, f_true))
+    return obs, rows
+
+
+def test_q3_converges_to_constant_total_disturbance(model, plant_step):
+    """Open loop, upright, constant yaw disturbance and yaw torque: f is exactly constant."""
+    d = np.array([0.0, 0.0, 0.0, 0.0, 0.2])
+    u = np.array([0.05, 0.05, 0.05])  # equal torques yaw the body, nothing else
+    obs, rows = _open_loop(model, plant_step, np.zeros(10), u, d, 1.2)
+    x, est, f_true = rows[-1]
+    assert abs(f_true[4]) > 0.5 and np.allclose(f_true[:4], 0.0, atol=1e-9)
+    # converged (slow pole 20.5 rad/s, 1.2 s = 25 time constants) up to the FOH ripple: the
+    # piecewise-linear hold of a parabola is an impulse train of accelerations, whose
+    # low-passed value at the sample instants differs from f by ~3e-5 relative at 2 ms
+    assert np.allclose(est.q3, f_true, atol=1e-4 * abs(f_true[4]))
+    assert np.allclose(est.q2, x[5:], atol=1e-6)
+    # d_hat is the external part -M^-1 D (eq. 10 sign)
+    assert np.allclose(obs.disturbance_estimate(), -np.linalg.solve(model.mass_matrix(x[:5]), d),
+                       atol=1e-4 * abs(f_true[4]))
+
+
+def test_q3_tracks_total_disturbance_while_falling(model, plant_step):
+    """Open loop with a constant external D on every coordinate; the body falls, so f drifts.
+
+    Truth: with b(q) u known, the linear ESO maps f to q3_hat through
+    G(s) = a3 / ((eps s)^3 + a1 (eps s)^2 + a2 eps s + a3), from rest (q_dot(0) = 0 and
+    q2_hat(0) = q3_hat(0) = 0). Filtering the true f(t) of the plant with G must give q3_hat.
+    """
+    d = np.array([0.8, -0.5, 0.1, -0.15, 0.05])
+    x0 = np.zeros(10)
+    x0[2] = math.radians(1.0)
+    _, rows = _open_loop(model, plant_step, x0, np.array([0.2, -0.1, 0.0]), d, 0.5)
+    cfg = EsoConfig()
+    e = cfg.epsilon
+    g = scipy.signal.lti([cfg.alpha_3], [e**3, cfg.alpha_1 * e**2, cfg.alpha_2 * e, cfg.alpha_3])
+    t = 0.002 * np.arange(len(rows) + 1)
+    f_true = np.array([model.known_acceleration(x0) - np.linalg.solve(model.mass_matrix(x0[:5]), d)]
+                      + [f for _, _, f in rows])
+    q3 = np.array([np.zeros(5)] + [est.q3 for _, est, _ in rows])
+    scale = np.abs(f_true).max(axis=0)
+    assert scale.min() > 0.5  # every coordinate sees a sizeable disturbance
+    lag_free = np.abs(q3 - f_true)[50:].max(axis=0)
+    for j in range(5):
+        _, filtered, _ = scipy.signal.lsim(g, f_true[:, j], t)
+        err = np.abs(q3[:, j] - filtered).max()
+        assert err < 0.01 * scale[j], (j, err, scale[j])
+        assert err < 0.2 * lag_free[j]  # the filter explains (much) more than "q3 = f"
+    q_err = np.array([est.q1 - x[:5] for x, est, _ in rows[50:]])
+    assert np.abs(q_err).max() < 1e-3
+
+
+# ---- closed loop with D(t) of eq. (26) ---------------------------------------------------------
+def test_closed_loop_paper_disturbance_tilt_rms_below_0p2_deg(record_property):
+    result = closed_loop(duration=2.0, measurement_rate=500.0, hold="foh", feedback="estimate")
+    rms = result.rms(t_from=0.5)
+    record_property("eso_rms", rms)
+    print(f"\nclosed loop, D(t) eq. 26, LQR on the estimate: {rms}")
+    assert rms["tilt_rms_deg"] < 0.2
+    assert rms["tilt_rate_rms_deg_s"] < 5.0
+    assert rms["max_true_tilt_deg"] < 2.0  # the loop is stable
+
+
+def test_mismatched_plant_gives_bounded_error(record_property):
+    mismatch = ModelParams().replace(m_a=4.65 * 1.2, l=0.5 * 1.1)
+    result = closed_loop(duration=2.0, measurement_rate=500.0, plant_params=mismatch)
+    rms = result.rms(t_from=0.5)
+    record_property("eso_mismatch_rms", rms)
+    print(f"\nclosed loop, +20% m_a, +10% l: {rms}")
+    assert rms["tilt_rms_deg"] < 0.2 and rms["max_tilt_err_deg"] < 1.0
+    assert rms["max_true_tilt_deg"] < 2.0
+    # the error does not grow: the last half-second is no worse than the first after transients
+    late = result.rms(t_from=1.5)["max_tilt_err_deg"]
+    assert late < 2.0 * rms["max_tilt_err_deg"]
