@@ -16,6 +16,7 @@ import scipy.signal
 
 from ballbot_control.errors import ConfigError, InputError
 from ballbot_control.eso import EsoConfig, ExtendedStateObserver, discretize
+from ballbot_control.eso_sync import Arrival, CommandPairing, PairingConfig
 from ballbot_sim.codegen_cache import compiled
 from ballbot_sim.dynamics import BallbotModel, ModelParams
 from tests.bench_eso import closed_loop
@@ -228,3 +229,72 @@ def test_mismatched_plant_gives_bounded_error(record_property):
     # the error does not grow: the last half-second is no worse than the first after transients
     late = result.rms(t_from=1.5)["max_tilt_err_deg"]
     assert late < 2.0 * rms["max_tilt_err_deg"]
+
+
+# ---- pairing measurements with commands (lockstep items 2-3) ------------------------------
+MS = 1_000_000
+
+
+def test_lockstep_holds_measurement_until_the_control_instant_command():
+    pairing = CommandPairing(PairingConfig(control_period_ns=20 * MS, mode="lockstep"))
+    assert pairing.add_measurement(0, np.zeros(5)) is Arrival.QUEUED
+    first = pairing.pop_ready()
+    assert [s.stamp_ns for s in first] == [0] and first[0].dt_ns == 0  # initialization
+    for t in (2, 4):
+        assert pairing.add_measurement(t * MS, np.full(5, t)) is Arrival.QUEUED
+    assert pairing.pop_ready() == []  # needs the command stamped 0
+    assert pairing.pending == 2
+    assert pairing.add_command(0, [1.0, 2.0, 3.0])
+    ready = pairing.pop_ready()
+    assert [(s.stamp_ns, s.dt_ns, s.command_stamp_ns) for s in ready] == [(2 * MS, 2 * MS, 0),
+                                                                          (4 * MS, 2 * MS, 0)]
+    assert np.array_equal(ready[0].u, [1.0, 2.0, 3.0])
+
+
+def test_measurement_at_control_instant_uses_the_previous_command():
+    pairing = CommandPairing(PairingConfig(control_period_ns=20 * MS, torque_limit=5.0))
+    pairing.add_measurement(0, np.zeros(5))
+    pairing.pop_ready()
+    pairing.add_command(0, [9.0, -9.0, 1.0])   # saturated to +-5
+    pairing.add_command(20 * MS, [0.5, 0.5, 0.5])
+    pairing.add_measurement(20 * MS, np.zeros(5))
+    pairing.add_measurement(22 * MS, np.zeros(5))
+    at20, at22 = pairing.pop_ready()
+    assert at20.command_stamp_ns == 0 and np.array_equal(at20.u, [5.0, -5.0, 1.0])
+    assert at22.command_stamp_ns == 20 * MS and np.array_equal(at22.u, [0.5, 0.5, 0.5])
+    # measurement at 42 ms needs the command of 40 ms; 20 ms is not enough
+    pairing.add_measurement(42 * MS, np.zeros(5))
+    assert pairing.pop_ready() == []
+
+
+def test_resend_duplicate_and_out_of_order_are_classified():
+    pairing = CommandPairing(PairingConfig(control_period_ns=20 * MS))
+    pairing.add_measurement(0, np.zeros(5))
+    pairing.pop_ready()
+    assert pairing.add_measurement(0, np.zeros(5)) is Arrival.RESEND
+    pairing.add_measurement(6 * MS, np.zeros(5))
+    assert pairing.add_measurement(6 * MS, np.zeros(5)) is Arrival.DUPLICATE_PENDING
+    assert pairing.add_measurement(4 * MS, np.zeros(5)) is Arrival.OUT_OF_ORDER
+    assert pairing.add_command(0, np.zeros(3))
+    assert not pairing.add_command(0, np.ones(3))        # controller resend: ignored
+    assert pairing.add_command(20 * MS, np.ones(3))
+    assert not pairing.add_command(10 * MS, np.ones(3))  # out of order
+    assert [s.stamp_ns for s in pairing.pop_ready()] == [6 * MS]
+
+
+def test_realtime_mode_never_waits_and_uses_zero_before_any_command():
+    pairing = CommandPairing(PairingConfig(control_period_ns=20 * MS, mode="realtime"))
+    for t in (0, 3, 41):
+        pairing.add_measurement(t * MS, np.zeros(5))
+    samples = pairing.pop_ready()
+    assert [(s.stamp_ns, s.dt_ns) for s in samples] == [(0, 0), (3 * MS, 3 * MS), (41 * MS, 38 * MS)]
+    assert all(s.command_stamp_ns is None and not s.u.any() for s in samples)
+
+
+def test_bounded_queue_overflows():
+    pairing = CommandPairing(PairingConfig(control_period_ns=20 * MS, max_pending=3))
+    pairing.add_measurement(0, np.zeros(5))
+    pairing.pop_ready()
+    for t in (2, 4, 6):
+        assert pairing.add_measurement(t * MS, np.zeros(5)) is Arrival.QUEUED
+    assert pairing.add_measurement(8 * MS, np.zeros(5)) is Arrival.OVERFLOW

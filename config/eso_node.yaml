@@ -1,0 +1,18 @@
+# eso_node parameters (ballbot_control/eso_node.py). Units: Hz, s, N m.
+# The plant model comes from config/model.yaml (model.* keys); pass both files.
+eso_node:
+  ros__parameters:
+    alpha_1: 4.1                # observer gains of eq. (13), Table 1; H of eq. (14) must be Hurwitz
+    alpha_2: 8.1
+    alpha_3: 1.5
+    epsilon: 0.01               # poles at eig(H)/epsilon: -20.5, -194.7 +/- 187.3j rad/s
+    measurement_hold: foh       # foh: q linear between samples (accurate); zoh: q_{k-1} held
+    measurement_rate: 500.0     # Hz, the sim's measurement grid (nominal sample period)
+    control_rate: 50.0          # Hz, the controller's grid; lockstep waits for its commands
+    estimate_rate: 0.0          # Hz; 0 = an estimate for every measurement
+    mode: lockstep              # lockstep | realtime (no waiting; latest command, zero before any)
+    torque_limit: 5.0           # N m, the same saturation as the sim applies to the commands
+    max_pending: 2000           # measurements held while waiting for a command (then dropped)
+    compile_model: true         # compile b(q)u and f_known to C (cached in .casadi_cache)
+    diagnostics_period: 1.0     # s of sim time between /diagnostics messages
+    qos_depth: 100              # reliable KEEP_LAST depth of all data topics
