@@ -233,6 +233,7 @@ def _run(scenario, scenario_path, duration, options, env, out_dir, log_dir, stop
         wall = t_end - (t_sim_start if t_sim_start is not None else wall0)
         truth, est, diags = monitor.snapshot()
         executor.shutdown(timeout_sec=1.0)
+        spinner.join(timeout=2.0)
         monitor.destroy_node()
         rclpy.try_shutdown()
     summary = build_summary(scenario, truth, est, diags, wall)
