@@ -132,6 +132,8 @@ class ObstaclesNode(Node):
             raise ConfigError(f"tracked_id_offset: {exc}") from None
         self.encoder = TemplateEncoder(config.frame_id, config.prediction_horizon,
                                        config.prediction_points, config.marker_height)
+        # build the message template of the scenario obstacles now, not at the first instant
+        self.encoder.encode_bytes(range(len(rad)), pos, vel, rad, 0)
         self.period_ns = config.period_ns
         self._diag_every = max(1, int(round(config.diagnostics_period * 1e9 / self.period_ns)))
         self._last_clock_ns: int | None = None
