@@ -92,8 +92,12 @@ def run_node(node_name: str, description: str, config_cls: type,
 
 
 def _make_executor():
-    """EventsExecutor where available (measured ~2.5x cheaper per message), else single-threaded."""
-    if os.environ.get("BALLBOT_EXECUTOR", "events") == "events":
+    """SingleThreadedExecutor by default; BALLBOT_EXECUTOR=events opts into the EventsExecutor.
+
+    rclpy 7.1.6's experimental EventsExecutor stopped dispatching after its first callbacks
+    here (seen with a timer plus a /clock subscription) and ignored SIGINT, so it is opt-in.
+    """
+    if os.environ.get("BALLBOT_EXECUTOR", "single") == "events":
         try:
             from rclpy.experimental import EventsExecutor
             return EventsExecutor()
