@@ -163,7 +163,7 @@ def play_parser(prog: str = "play") -> argparse.ArgumentParser:
     p.add_argument("--wait-for-subscribers", type=_non_negative, nargs="?", const=10.0,
                    default=0.0, metavar="TIMEOUT",
                    help="before playing, wait (up to TIMEOUT s, default 10) until every "
-                        "publisher has a subscriber")
+                        "topic with messages to play has a subscriber")
     p.add_argument("--depth", type=int, default=1000,
                    help="publisher queue depth (default %(default)s)")
     p.add_argument("--partial", action="store_true",

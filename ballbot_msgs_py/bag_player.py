@@ -12,8 +12,8 @@ serialized bytes stored in the bag (``Publisher.publish(bytes)``: no decode, no 
   of wall time while waiting, so ``use_sim_time`` nodes follow. A ``/clock`` topic recorded in the
   bag is then not replayed (the player's clock replaces it).
 - Topics whose type cannot be imported (e.g. ``test_msgs``) are skipped with one warning each.
-- ``wait_for_subscribers``: before starting, wait up to that many seconds until every publisher
-  has matched a subscriber. At the end, reliable publishers wait (up to ``ack_timeout``) until
+- ``wait_for_subscribers``: before starting, wait up to that many seconds until the publisher of
+  every topic that has messages to play has matched a subscriber. At the end, reliable publishers wait (up to ``ack_timeout``) until
   everything sent is acknowledged, so the last messages are not lost when the process exits.
 - Progress on stderr, only when it is a terminal.
 """
@@ -139,7 +139,8 @@ class BagPlayer:
         if timeout <= 0 or not self.publishers:
             return
         deadline = time.monotonic() + timeout
-        pubs = list(self.publishers.items())
+        counts = {t.name: t.message_count for t in self.reader.info.topics}
+        pubs = [(n, p) for n, p in self.publishers.items() if counts.get(n, 0) > 0]
         while not stop.is_set():
             waiting = [n for n, p in pubs if p.get_subscription_count() == 0]
             if not waiting:
