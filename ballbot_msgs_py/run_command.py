@@ -75,8 +75,22 @@ def check_params_file(path: str) -> None:
             raise ConfigError(f"{path}: {key}: unknown node (known: {', '.join(NODE_NAMES)})")
 
 
+def sim_overrides(scenario, duration: float, mode: str) -> list[str]:
+    """The simulator's parameters from the scenario: plants, initial states, disturbance."""
+    specs = scenario.robot_specs
+    out = [f"mode:={mode}", f"duration:={float(duration)!r}",
+           f"disturbance:={scenario.disturbance}"]
+    if len(specs) == 1 and not specs[0].namespace:
+        out.append(f"initial_state:={json.dumps([float(v) for v in specs[0].initial_state])}")
+    else:
+        out.append(f"robot_namespaces:={json.dumps([s.namespace.strip('/') for s in specs])}")
+        out.append("initial_states:=" + json.dumps(
+            [float(v) for s in specs for v in s.initial_state]))
+    return out
+
+
 def node_argv(node: str, namespace: str, options: RunOptions, scenario_path: str,
-              duration: float, others: tuple = ()) -> list[str]:
+              duration: float, others: tuple = (), scenario=None) -> list[str]:
     """Command line of one node: model + node parameter files, overrides, namespace.
 
     ``others`` are the other robots' RobotSpecs: the obstacle node tracks their ``ballbot/odom``.
@@ -88,9 +102,11 @@ def node_argv(node: str, namespace: str, options: RunOptions, scenario_path: str
     if options.params:
         argv += ["--params-file", str(Path(options.params).resolve())]
     overrides: list[str] = []
+    mode = "realtime" if options.realtime else "lockstep"
     if node == "sim_node":
-        overrides += [f"scenario_file:={scenario_path}", f"duration:={duration!r}",
-                      f"realtime:={'true' if options.realtime else 'false'}"]
+        overrides += sim_overrides(scenario, duration, mode)
+    elif node == "eso_node":
+        overrides.append(f"mode:={mode}")
     elif node == "obstacles_node":
         overrides += [f"scenario_file:={scenario_path}"]
         if others:
@@ -211,12 +227,13 @@ def _run(scenario, scenario_path, duration, options, env, out_dir, log_dir, stop
                 name = f"{spec.namespace}/{node}" if spec.namespace else node
                 others = tuple(o for o in scenario.robot_specs if o is not spec)
                 nodes.append(sup.start(name, node_argv(node, spec.namespace, options,
-                                                       scenario_path, duration, others)))
+                                                       scenario_path, duration, others,
+                                                       scenario)))
         failure = failure or _wait_ready(monitor, scenario, sup, stop)
         sim = None
         if failure is None and stop.signum is None:
             sim = sup.start("sim_node", node_argv("sim_node", "", options, scenario_path,
-                                                  duration))
+                                                  duration, scenario=scenario))
             nodes.append(sim)
             t_sim_start = time.monotonic()
             _say(options, f"run {scenario.name}: {len(sup.children)} processes, "

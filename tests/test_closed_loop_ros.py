@@ -50,7 +50,7 @@ def test_two_lockstep_runs_give_identical_ground_truth(tmp_path):
         truth = read_run(out / "bag").truth[""]
         runs.append(truth)
     a, b = runs
-    assert a.stamps.size > 7000                        # 15 s at 500 Hz, allowing start-up
+    assert a.stamps.size > 1400                        # 15 s of ground truth at 100 Hz
     np.testing.assert_array_equal(a.stamps, b.stamps)
     np.testing.assert_array_equal(a.position, b.position)
     np.testing.assert_array_equal(a.velocity, b.velocity)
