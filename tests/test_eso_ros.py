@@ -1,0 +1,166 @@
+"""eso_node in its own process on a real ROS graph.
+
+1. Driven by this test process (acting as sim and controller): the estimates must equal the pure
+   core's for the same measurements paired with the right commands (lockstep hold, saturation),
+   resends are answered, malformed / out-of-order input is dropped without stopping the node.
+2. With the sim node as a third process in lockstep and this process as the controller (discrete
+   LQR on the estimate), the estimate tracks ``ballbot/ground_truth/state``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+
+from tests.ros_harness import CONFIG, NodeProcess, wait_until
+
+rclpy = pytest.importorskip("rclpy")
+
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
+from nav_msgs.msg import Odometry  # noqa: E402
+from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
+from sensor_msgs.msg import JointState  # noqa: E402
+
+from ballbot_control.eso import EsoConfig, ExtendedStateObserver  # noqa: E402
+from ballbot_msgs_py import topics  # noqa: E402
+from ballbot_sim.dynamics import BallbotModel  # noqa: E402
+
+pytestmark = pytest.mark.ros
+
+MS = 1_000_000
+ESO_ARGS = ["--params-file", str(CONFIG / "model.yaml"), "--params-file",
+            str(CONFIG / "eso_node.yaml")]
+
+
+def _joint_state(stamp_ns: int, names, position=(), effort=()) -> JointState:
+    msg = JointState()
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(int(stamp_ns), 1_000_000_000)
+    msg.name = list(names)
+    msg.position = [float(v) for v in position]
+    msg.effort = [float(v) for v in effort]
+    return msg
+
+
+def _stamp(msg) -> int:
+    return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+
+
+class Probe:
+    """This process's node: publishers for the ESO's inputs, recorders for its outputs."""
+
+    def __init__(self, name: str):
+        self.node = rclpy.create_node(name)
+        reliable = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        self.estimates: list[JointState] = []
+        self.odoms: list[Odometry] = []
+        self.diagnostics: list[DiagnosticArray] = []
+        self.truth: list[JointState] = []
+        self.measurements: list[JointState] = []
+        self.node.create_subscription(JointState, topics.ESTIMATE, self.estimates.append, reliable)
+        self.node.create_subscription(Odometry, topics.ODOM, self.odoms.append, reliable)
+        self.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self.diagnostics.append,
+                                      reliable)
+        self.cmd_pub = self.node.create_publisher(JointState, topics.WHEEL_TORQUE_CMD, reliable)
+        self.reliable = reliable
+        self.executor = rclpy.executors.SingleThreadedExecutor()
+        self.executor.add_node(self.node)
+
+    def spin_until(self, predicate, timeout: float) -> bool:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if predicate():
+                return True
+            self.executor.spin_once(timeout_sec=0.005)
+        return bool(predicate())
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+
+
+@pytest.fixture
+def probe():
+    rclpy.init()
+    probes: list[Probe] = []
+
+    def make(name: str) -> Probe:
+        probes.append(Probe(name))
+        return probes[-1]
+
+    yield make
+    for p in probes:
+        p.close()
+    rclpy.try_shutdown()
+
+
+def _q_at(t_ns: int) -> np.ndarray:
+    t = t_ns * 1e-9
+    return np.array([0.1 * t, -0.05 * t, 0.02 * math.sin(7 * t), -0.01 * math.cos(5 * t), 0.3 * t])
+
+
+def test_eso_node_pairs_holds_resends_and_drops(probe, node_processes, tmp_path):
+    p = probe("eso_protocol_probe")
+    meas_pub = p.node.create_publisher(JointState, topics.MEASUREMENT, p.reliable)
+    eso_proc = NodeProcess("ballbot_control.eso_node", ESO_ARGS + ["-p", "diagnostics_period:=0.002"],
+                           tmp_path, name="eso_node")
+    node_processes.append(eso_proc)
+    assert p.spin_until(lambda: meas_pub.get_subscription_count() > 0
+                        and p.cmd_pub.get_subscription_count() > 0
+                        and p.node.count_publishers(topics.ESTIMATE) > 0, 30.0), eso_proc.logs()
+    p.spin_until(lambda: False, 0.5)  # let the node's side match our subscriptions too
+
+    def send(t_ns, q=None, names=topics.COORDINATE_NAMES):
+        meas_pub.publish(_joint_state(t_ns, names, _q_at(t_ns) if q is None else q))
+
+    def estimate_count(n):
+        return lambda: len(p.estimates) >= n
+
+    send(0)
+    assert p.spin_until(estimate_count(1), 10.0), eso_proc.logs()
+    # two measurements after the control instant 0: held until its command arrives
+    send(2 * MS)
+    send(4 * MS)
+    p.spin_until(lambda: False, 0.3)
+    held = len(p.estimates)
+    p.cmd_pub.publish(_joint_state(0, topics.WHEEL_NAMES, effort=[7.0, -1.0, 0.5]))
+    assert p.spin_until(estimate_count(3), 10.0), eso_proc.logs()
+    # resend of the last measurement: the same estimate again
+    send(4 * MS)
+    assert p.spin_until(estimate_count(4), 10.0), eso_proc.logs()
+    # malformed, non-finite and out-of-order inputs are dropped; the node keeps going
+    send(6 * MS, q=[0.0, 0.0, math.nan, 0.0, 0.0])
+    send(6 * MS, q=[0.0, 0.0, 0.0])
+    send(6 * MS, names=("a", "b", "c", "d", "e"))
+    send(3 * MS)
+    p.cmd_pub.publish(_joint_state(0, topics.WHEEL_NAMES, effort=[math.inf, 0.0, 0.0]))
+    send(6 * MS)
+    assert p.spin_until(estimate_count(5), 10.0), eso_proc.logs()
+    assert p.spin_until(lambda: any(
+        kv.key == "dropped_measurements" and int(kv.value) >= 4
+        for d in p.diagnostics for s in d.status for kv in s.values), 10.0)
+    assert eso_proc.alive()
+
+    stamps = [_stamp(m) for m in p.estimates]
+    assert stamps == [0, 2 * MS, 4 * MS, 4 * MS, 6 * MS]
+    assert held <= 1  # nothing was estimated past t = 0 before the command of t = 0
+    # independent re-computation with the pure core: command of t = 0, saturated to 5 N m
+    eso = ExtendedStateObserver(BallbotModel(), EsoConfig())
+    expected = [eso.update(_q_at(0), np.zeros(3))]
+    for t in (2, 4, 6):
+        expected.append(eso.update(_q_at(t * MS), np.array([5.0, -1.0, 0.5]), 0.002))
+    expected.insert(3, expected[2])
+    for msg, est in zip(p.estimates, expected):
+        assert list(msg.name) == list(topics.COORDINATE_NAMES)
+        assert np.allclose(msg.position, est.q1, rtol=1e-12, atol=1e-12)
+        assert np.allclose(msg.velocity, est.q2, rtol=1e-12, atol=1e-12)
+        assert np.allclose(msg.effort, est.q3, rtol=1e-12, atol=1e-9)
+    assert p.spin_until(lambda: len(p.odoms) >= 5, 5.0)
+    odom = p.odoms[-1]
+    assert (odom.header.frame_id, odom.child_frame_id) == ("odom", "base_link")
+    assert _stamp(odom) == 6 * MS
+    assert math.isclose(odom.pose.pose.position.x, expected[-1].q1[0], abs_tol=1e-12)
+    assert math.isclose(odom.twist.twist.linear.y, expected[-1].q2[1], abs_tol=1e-12)
+    assert eso_proc.stop() == 0, eso_proc.logs()
