@@ -11,8 +11,7 @@ eso_node:
     control_rate: 50.0          # Hz, the controller's grid; lockstep waits for its commands
     estimate_rate: 0.0          # Hz; 0 = an estimate for every measurement
     mode: lockstep              # lockstep | realtime (no waiting; latest command, zero before any)
-    torque_limit: 5.0           # N m, the same saturation as the sim applies to the commands
+    torque_limit: 10.0          # N m, must equal sim_node's torque_limit (the plant clips the commands)
     max_pending: 2000           # measurements held while waiting for a command (then dropped)
     compile_model: true         # compile b(q)u and f_known to C (cached in .casadi_cache)
     diagnostics_period: 1.0     # s of sim time between /diagnostics messages
-    qos_depth: 100              # reliable KEEP_LAST depth of all data topics

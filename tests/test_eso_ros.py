@@ -125,7 +125,7 @@ def test_eso_node_pairs_holds_resends_and_drops(probe, node_processes, tmp_path)
     send(4 * MS)
     p.spin_until(lambda: False, 0.3)
     held = len(p.estimates)
-    p.cmd_pub.publish(_joint_state(0, topics.WHEEL_NAMES, effort=[7.0, -1.0, 0.5]))
+    p.cmd_pub.publish(_joint_state(0, topics.WHEEL_NAMES, effort=[12.0, -1.0, 0.5]))
     assert p.spin_until(estimate_count(3), 10.0), eso_proc.logs()
     # resend of the last measurement: the same estimate again
     send(4 * MS)
@@ -146,11 +146,11 @@ def test_eso_node_pairs_holds_resends_and_drops(probe, node_processes, tmp_path)
     stamps = [_stamp(m) for m in p.estimates]
     assert stamps == [0, 2 * MS, 4 * MS, 4 * MS, 6 * MS]
     assert held <= 1  # nothing was estimated past t = 0 before the command of t = 0
-    # independent re-computation with the pure core: command of t = 0, saturated to 5 N m
+    # independent re-computation with the pure core: command of t = 0, saturated to the 10 N m limit
     eso = ExtendedStateObserver(BallbotModel(), EsoConfig())
     expected = [eso.update(_q_at(0), np.zeros(3))]
     for t in (2, 4, 6):
-        expected.append(eso.update(_q_at(t * MS), np.array([5.0, -1.0, 0.5]), 0.002))
+        expected.append(eso.update(_q_at(t * MS), np.array([10.0, -1.0, 0.5]), 0.002))
     expected.insert(3, expected[2])
     for msg, est in zip(p.estimates, expected):
         assert list(msg.name) == list(topics.COORDINATE_NAMES)
