@@ -1,0 +1,310 @@
+"""``sim_node``: the true ballbot plant(s) on the ROS graph, in lockstep or in real time.
+
+Run::
+
+    python -m ballbot_sim.sim_node --params-file config/model.yaml \
+        --params-file config/sim_node.yaml [-p name:=value] [--ros-args -r __ns:=/robot1]
+
+Publishes ``/clock`` and ``ballbot/measurement`` at every measurement instant,
+``ballbot/ground_truth/{odom,state}`` at the ground-truth rate and ``/diagnostics``; subscribes
+``ballbot/wheel_torque_cmd``. Topic names are relative to each entry of ``robot_namespaces``.
+
+Lockstep (default; ARCHITECTURE.md): at each control instant t_k the sim publishes the measurement
+at t_k and waits -- spinning its executor, no wall timer in the loop -- until every plant has a
+valid command stamped exactly t_k; it then integrates the whole control period in one call per
+plant and publishes the measurements (and ground truth) on the way to t_{k+1}. Nothing came within
+``resend_timeout`` wall seconds: the measurement and clock of t_k are sent again. Commands with
+any other stamp are ignored (counted), malformed ones dropped with a rate-limited warning.
+
+Real time: a wall timer paces the plant; each valid command is held (zero-order) from the next
+measurement instant until a newer one arrives; a control period without a command stamped at or
+after its start is a deadline miss. A stale command is held, never replaced by zero torque: keeping
+balance is the controller's job.
+
+``ground_truth/state``: position q, velocity q_dot, effort = the saturated wheel torques applied
+over the interval ending at the stamp (zero at t = 0), the pairing convention of the ESO.
+
+With ``duration`` > 0 the run ends at that sim time: the sim publishes the final measurement,
+ground truth and a diagnostics status "finished", and exits 0.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import sys
+import time
+
+import numpy as np
+import rclpy
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from nav_msgs.msg import Odometry
+from sensor_msgs.msg import JointState
+from diagnostic_msgs.msg import DiagnosticArray
+
+from ballbot_msgs_py import conversions as cv
+from ballbot_msgs_py import topics
+from ballbot_msgs_py.node_runtime import run_node
+from ballbot_msgs_py.qos import CLOCK, DIAGNOSTICS, STREAM
+from ballbot_sim.errors import EXIT_SIM_ERROR, SimError
+from ballbot_sim.sim_core import SimConfig, SimCore
+
+NODE_NAME = "sim_node"
+WARN_INTERVAL_S = 1.0
+_REASON_KEY = re.compile(r"\[.*\]|[-+]?\d[\d.e+-]*")  # a reason without its numbers and name lists
+
+
+def _topic(namespace: str, name: str) -> str:
+    return f"{namespace}/{name}" if namespace else name
+
+
+class SimNode(Node):
+    """ROS side of the simulator: parameters in, messages out; stepping lives in SimCore."""
+
+    def __init__(self, config: SimConfig, core: SimCore | None = None):
+        super().__init__(NODE_NAME)
+        self.config = config
+        self.core = core or SimCore(config)
+        self.core.warm(config.mode == "lockstep")
+        self.exit_code = 0
+        n = self.core.n_robots
+        self._clock_pub = self.create_publisher(Clock, topics.CLOCK, CLOCK)
+        self._diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, DIAGNOSTICS)
+        self._meas_pubs, self._gt_state_pubs, self._gt_odom_pubs = [], [], []
+        self._cmd_topics = []
+        for i, ns in enumerate(config.robot_namespaces):
+            self._meas_pubs.append(self.create_publisher(
+                JointState, _topic(ns, topics.MEASUREMENT), STREAM))
+            self._gt_state_pubs.append(self.create_publisher(
+                JointState, _topic(ns, topics.GROUND_TRUTH_STATE), STREAM))
+            self._gt_odom_pubs.append(self.create_publisher(
+                Odometry, _topic(ns, topics.GROUND_TRUTH_ODOM), STREAM))
+            cmd_topic = _topic(ns, topics.WHEEL_TORQUE_CMD)
+            self.create_subscription(JointState, cmd_topic,
+                                     lambda msg, i=i: self._on_command(i, msg), STREAM)
+            self._cmd_topics.append(self.resolve_topic_name(cmd_topic))
+        self._lockstep = config.mode == "lockstep"
+        self._pending: list[np.ndarray | None] = [None] * n
+        self._last_stamp = np.full(n, -1, dtype=np.int64)   # realtime: latest accepted stamp
+        self._latest_u: list[np.ndarray | None] = [None] * n
+        self._dropped = np.zeros(n, dtype=np.int64)
+        self._ignored = np.zeros(n, dtype=np.int64)
+        self._misses = np.zeros(n, dtype=np.int64)
+        self._resends = 0
+        self._warned: dict[str, float] = {}
+        self._running = False
+        self._done = False
+        self._wall_start = 0.0
+        self._wall_created = time.monotonic()
+        self._last_send_wall = 0.0
+        self._rt_timer = None
+        self._resend_timer = None
+        self._start_timer = self.create_timer(0.05, self._try_start)
+        self.get_logger().info(
+            f"{config.mode} sim of {n} plant(s) {list(config.robot_namespaces)}: "
+            f"RK4 {config.integration_rate:g} Hz, measurement {config.measurement_rate:g} Hz, "
+            f"control {config.control_rate:g} Hz, torque limit {config.torque_limit:g} N m, "
+            f"disturbance {config.disturbance}; waiting for subscribers and command publishers")
+
+    # ---- start --------------------------------------------------------------------------------
+    def _peers_ready(self) -> bool:
+        return all(p.get_subscription_count() > 0 for p in self._meas_pubs) and all(
+            self.count_publishers(t) > 0 for t in self._cmd_topics)
+
+    def _try_start(self) -> None:
+        if self._running or self._done:
+            return
+        if not self._peers_ready():
+            waited = time.monotonic() - self._wall_created
+            if self.config.start_timeout > 0 and waited > self.config.start_timeout:
+                self._fail(f"no measurement subscriber and command publisher for every plant "
+                           f"after start_timeout = {self.config.start_timeout:g} s")
+            return
+        self._start_timer.cancel()
+        self._running = True
+        self._wall_start = time.monotonic()
+        self.get_logger().info("peers found; starting at t = 0")
+        self._publish_instant(0, self.core.x)
+        if self._lockstep:
+            period = min(self.config.resend_timeout / 2, 0.1)
+            self._resend_timer = self.create_timer(period, self._check_resend)
+        else:
+            self._rt_timer = self.create_timer(self.core.meas_ns / 1e9, self._realtime_tick)
+
+    # ---- publishing ---------------------------------------------------------------------------
+    def _publish_instant(self, t_ns: int, states: np.ndarray) -> None:
+        """Clock and measurements at t_ns; ground truth and diagnostics when due."""
+        self._clock_pub.publish(Clock(clock=cv.ns_to_stamp(t_ns)))
+        for i, pub in enumerate(self._meas_pubs):
+            pub.publish(cv.measurement_msg(t_ns, states[i, :5]))
+        if self.core.is_ground_truth_instant(t_ns):
+            for i in range(self.core.n_robots):
+                x = states[i]
+                self._gt_state_pubs[i].publish(cv.state_msg(t_ns, x[:5], x[5:], self.core.u[i]))
+                self._gt_odom_pubs[i].publish(cv.odometry_msg(t_ns, x))
+        if t_ns > 0 and self.core.is_diagnostics_instant(t_ns):
+            self._publish_diagnostics("running")
+        self._last_send_wall = time.monotonic()
+
+    def _publish_diagnostics(self, state: str, level: str = "OK") -> None:
+        core = self.core
+        wall = max(time.monotonic() - self._wall_start, 1e-9) if self._running else 0.0
+        values = {
+            "state": state, "mode": self.config.mode, "sim_time": core.t_ns / 1e9,
+            "steps": core.steps, "rtf": (core.t_ns / 1e9 / wall) if wall else 0.0,
+            "robots": core.n_robots, "dropped_commands": int(self._dropped.sum()),
+            "ignored_commands": int(self._ignored.sum()), "resends": self._resends,
+            "deadline_misses": int(self._misses.sum()),
+            "saturations": int(core.saturations.sum()),
+            "max_tilt_deg": float(np.max(core.tilt_deg())),
+        }
+        if level == "OK" and (self._misses.sum() or self._dropped.sum()):
+            level = "WARN"
+        status = cv.diagnostic_status(self.get_fully_qualified_name(), values, level, state)
+        self._diag_pub.publish(cv.diagnostic_array(core.t_ns, [status]))
+
+    # ---- commands -----------------------------------------------------------------------------
+    def _warn(self, key: str, text: str) -> None:
+        """Log ``text`` at most once per WARN_INTERVAL_S for each kind of problem ``key``."""
+        now = time.monotonic()
+        if key not in self._warned and len(self._warned) >= 64:
+            key = "other"
+        if now - self._warned.get(key, -1e9) >= WARN_INTERVAL_S:
+            self._warned[key] = now
+            self.get_logger().warning(text)
+
+    def _on_command(self, i: int, msg: JointState) -> None:
+        if self._done:
+            return
+        try:
+            stamp, u = cv.parse_torque_cmd(msg)
+        except ValueError as exc:
+            self._dropped[i] += 1
+            reason = str(exc)
+            self._warn(f"{i}:{_REASON_KEY.sub('', reason)[:60]}",
+                       f"dropped wheel_torque_cmd on {self._cmd_topics[i]}: {reason} "
+                       f"({int(self._dropped[i])} dropped so far)")
+            return
+        if self._lockstep:
+            self._on_lockstep_command(i, stamp, u)
+        else:
+            self._on_realtime_command(i, stamp, u)
+
+    def _on_lockstep_command(self, i: int, stamp: int, u: np.ndarray) -> None:
+        if not self._running or stamp != self.core.t_ns or self._pending[i] is not None:
+            self._ignored[i] += 1  # a resend answered twice, a stale or a future stamp
+            return
+        self._pending[i] = u
+        if any(p is None for p in self._pending):
+            return
+        for j, p in enumerate(self._pending):
+            self.core.apply(j, p)
+        self._pending = [None] * self.core.n_robots
+        times, states = self.core.advance_control_period()
+        if not self.core.finite():
+            self._fail(f"plant state became non-finite before t = {times[-1] / 1e9:g} s")
+            return
+        for t_ns, st in zip(times.tolist(), states):
+            self._publish_instant(t_ns, st)
+        if self.core.finished():
+            self._finish()
+
+    def _on_realtime_command(self, i: int, stamp: int, u: np.ndarray) -> None:
+        horizon = self.core.t_ns + self.core.ctrl_ns
+        if stamp > horizon:
+            self._dropped[i] += 1
+            self._warn(f"{i}:future", f"dropped wheel_torque_cmd on {self._cmd_topics[i]}: "
+                       f"stamp {stamp} ns is in the future (sim time {self.core.t_ns} ns)")
+            return
+        if stamp < self._last_stamp[i]:
+            self._ignored[i] += 1
+            return
+        self._last_stamp[i] = stamp
+        self._latest_u[i] = u
+
+    # ---- loops --------------------------------------------------------------------------------
+    def _check_resend(self) -> None:
+        if not self._running or self._done:
+            return
+        if time.monotonic() - self._last_send_wall < self.config.resend_timeout:
+            return
+        t_ns = self.core.t_ns
+        self._resends += 1
+        self._clock_pub.publish(Clock(clock=cv.ns_to_stamp(t_ns)))
+        for i, pub in enumerate(self._meas_pubs):
+            if self._pending[i] is None:
+                pub.publish(cv.measurement_msg(t_ns, self.core.x[i, :5]))
+        self._last_send_wall = time.monotonic()
+        self._warn("resend", f"no command for t = {t_ns / 1e9:.3f} s within "
+                   f"{self.config.resend_timeout:g} s; measurement re-sent ({self._resends} so far)")
+
+    def _realtime_tick(self) -> None:
+        if self._done:
+            return
+        core = self.core
+        due_ns = int((time.monotonic() - self._wall_start) * 1e9)
+        while core.t_ns + core.meas_ns <= due_ns and not self._done:
+            for i, u in enumerate(self._latest_u):
+                if u is not None:
+                    core.apply(i, u)
+                    self._latest_u[i] = None
+            t_ns = core.advance()
+            if not core.finite():
+                self._fail(f"plant state became non-finite at t = {t_ns / 1e9:g} s")
+                return
+            if core.is_control_instant(t_ns):
+                self._misses += self._last_stamp < t_ns - core.ctrl_ns
+            self._publish_instant(t_ns, core.x)
+            if core.finished():
+                self._finish()
+
+    # ---- end ----------------------------------------------------------------------------------
+    def _stop(self) -> None:
+        self._done = True
+        for timer in (self._rt_timer, self._resend_timer, self._start_timer):
+            if timer is not None:
+                timer.cancel()
+        for pub in [self._diag_pub, self._clock_pub, *self._meas_pubs, *self._gt_state_pubs,
+                    *self._gt_odom_pubs]:
+            pub.wait_for_all_acked(rclpy.duration.Duration(seconds=1.0))
+        rclpy.try_shutdown()
+
+    def _finish(self) -> None:
+        self._publish_diagnostics("finished")
+        self.get_logger().info(
+            f"finished at t = {self.core.t_ns / 1e9:g} s: {self.core.steps} steps, "
+            f"{int(self._dropped.sum())} dropped, {int(self._misses.sum())} deadline misses, "
+            f"{int(self.core.saturations.sum())} saturated commands")
+        self._stop()
+
+    def _fail(self, text: str) -> None:
+        self.get_logger().error(text)
+        self._publish_diagnostics(f"failed: {text}", level="ERROR")
+        self.exit_code = EXIT_SIM_ERROR
+        self._stop()
+
+
+def main(argv=None) -> int:
+    """Entry point; returns the exit code (0 done or stopped, 1 sim failure, 2 bad config)."""
+    # The EventsExecutor of rclpy 7.1.6 never fires timers here (start, resend and the real-time
+    # loop are timers), so this node always runs on the single-threaded executor.
+    os.environ["BALLBOT_EXECUTOR"] = "single"
+    holder: list[SimNode] = []
+
+    def make(config: SimConfig, _ros_args):
+        holder.append(SimNode(config))
+        return holder[0]
+
+    code = run_node(NODE_NAME, "Ballbot plant simulator (lockstep or real time).",
+                    SimConfig, make, argv)
+    if code == 0 and holder and holder[0].exit_code:
+        print(f"{NODE_NAME}: error: simulation failed (see log)", file=sys.stderr)
+        return holder[0].exit_code
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())
+
+__all__ = ["SimNode", "SimError", "main"]

@@ -1,0 +1,20 @@
+# Plant simulator (python -m ballbot_sim.sim_node). Rates in Hz (whole nanoseconds per period,
+# each period a multiple of the one below it), times in s (sim time unless "wall"), torques in N m.
+# Model parameters come from config/model.yaml (model.*).
+sim_node:
+  ros__parameters:
+    mode: lockstep            # lockstep (bit-for-bit reproducible) | realtime (wall-clock paced)
+    integration_rate: 1000.0  # RK4 step
+    measurement_rate: 500.0   # /clock and ballbot/measurement
+    control_rate: 50.0        # lockstep: the sim waits for the command stamped at each instant
+    ground_truth_rate: 100.0  # ballbot/ground_truth/{odom,state}
+    diagnostics_rate: 1.0     # /diagnostics (sim time)
+    torque_limit: 10.0        # saturation of each wheel torque [N m] (not given in the paper)
+    disturbance: paper        # paper = D(t) of eq. (26) | none
+    initial_state: [0.0, 0.0, 0.0, 0.0, 0.0]   # q0 = [x, y, phi_x, phi_y, phi_z]; q_dot0 = 0
+    initial_states: []        # several plants: 5 values per entry of robot_namespaces, flattened
+    robot_namespaces: [""]    # one plant per namespace; [""] = the node's own namespace
+    duration: 0.0             # end of the run [s]; 0 = run until stopped
+    resend_timeout: 0.5       # lockstep: re-send the measurement after this long [wall s]
+    start_timeout: 0.0        # give up if no peers after this long [wall s]; 0 = wait forever
+    compile: true             # compile the RK4 integrator to C (cached in .casadi_cache/)
