@@ -164,3 +164,69 @@ def test_eso_node_pairs_holds_resends_and_drops(probe, node_processes, tmp_path)
     assert math.isclose(odom.pose.pose.position.x, expected[-1].q1[0], abs_tol=1e-12)
     assert math.isclose(odom.twist.twist.linear.y, expected[-1].q2[1], abs_tol=1e-12)
     assert eso_proc.stop() == 0, eso_proc.logs()
+
+
+# ---- lockstep with the sim node -------------------------------------------------------------
+SIM_DURATION = 3.0
+
+
+def test_lockstep_estimate_tracks_ground_truth(probe, node_processes, tmp_path, record_property):
+    """sim_node + eso_node as processes; this process answers each control instant with
+    u = -K x_hat (discrete LQR, 20 ms, on the ESO estimate), stamped with the estimate's stamp."""
+    from ballbot_msgs_py import conversions as cv
+    from tests.bench_eso import discrete_lqr
+
+    gain = discrete_lqr(BallbotModel())
+    p = probe("eso_lockstep_controller")
+    answered: dict[int, np.ndarray] = {}
+
+    def on_estimate(msg: JointState) -> None:
+        stamp, q, qd, _ = cv.parse_state(msg, effort_size=5)
+        if stamp % (20 * MS):
+            return
+        if stamp not in answered:  # a resend gets the same command again
+            answered[stamp] = -gain @ np.concatenate([q, qd])
+        p.cmd_pub.publish(cv.torque_cmd_msg(stamp, answered[stamp]))
+
+    p.node.create_subscription(JointState, topics.ESTIMATE, on_estimate, p.reliable)
+    p.node.create_subscription(JointState, topics.GROUND_TRUTH_STATE, p.truth.append, p.reliable)
+    eso = NodeProcess("ballbot_control.eso_node", ESO_ARGS, tmp_path, name="eso_node")
+    node_processes.append(eso)
+    sim = NodeProcess("ballbot_sim.sim_node", [
+        "--params-file", str(CONFIG / "model.yaml"), "--params-file", str(CONFIG / "sim_node.yaml"),
+        "-p", f"duration:={SIM_DURATION}", "-p", "initial_state:=[0.0, 0.0, 0.03, -0.02, 0.0]"],
+        tmp_path, name="sim_node")
+    node_processes.append(sim)
+    end_ns = int(SIM_DURATION * 1e9)
+    done = p.spin_until(lambda: not sim.alive() or (
+        p.truth and _stamp(p.truth[-1]) >= end_ns and len(p.estimates) and
+        _stamp(p.estimates[-1]) >= end_ns), 240.0)
+    p.spin_until(lambda: not sim.alive(), 10.0)
+    assert done and sim.popen.returncode == 0, sim.logs() + eso.logs()
+    assert eso.alive(), eso.logs()
+
+    estimates = {}
+    for msg in p.estimates:
+        stamp, q, qd, f = cv.parse_state(msg, effort_size=5)
+        estimates[stamp] = (q, qd)
+    pairs = []
+    for msg in p.truth:
+        stamp, q, qd, _ = cv.parse_state(msg, effort_size=3)
+        if stamp >= 500 * MS and stamp in estimates:
+            pairs.append((q, qd, *estimates[stamp]))
+    assert len(pairs) >= 0.9 * (SIM_DURATION - 0.5) * 100  # truth at 100 Hz, matched by stamp
+    e_q = np.array([qh - q for q, _, qh, _ in pairs])
+    e_v = np.array([vh - v for _, v, _, vh in pairs])
+    tilt_rms = math.degrees(np.sqrt(np.mean(e_q[:, 2:4] ** 2)))
+    rate_rms = math.degrees(np.sqrt(np.mean(e_v[:, 2:4] ** 2)))
+    true_tilt = max(abs(q[2:4]).max() for q, _, _, _ in pairs)
+    record_property("ros_tilt_rms_deg", tilt_rms)
+    record_property("ros_tilt_rate_rms_deg_s", rate_rms)
+    print(f"\nlockstep ROS: tilt RMS {tilt_rms:.4g} deg, tilt-rate RMS {rate_rms:.4g} deg/s over "
+          f"{len(pairs)} ground-truth samples, max true tilt {math.degrees(true_tilt):.3g} deg")
+    assert tilt_rms < 0.2
+    assert rate_rms < 5.0
+    assert math.degrees(true_tilt) < 2.0  # the loop through three processes is stable
+    # every control instant was answered exactly once per stamp, in order
+    assert sorted(answered) == [k * 20 * MS for k in range(len(answered))]
+    assert len(answered) >= SIM_DURATION / 0.02
