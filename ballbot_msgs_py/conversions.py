@@ -236,12 +236,15 @@ def odometry_msg(stamp_ns: int, x: Any, frame_id: str = ODOM_FRAME,
     pos = msg.pose.pose.position
     pos.x, pos.y, pos.z = float(x[0]), float(x[1]), 0.0
     ori = msg.pose.pose.orientation
-    ori.x, ori.y, ori.z, ori.w = euler_to_quaternion(x[2], x[3], x[4])
+    ori.x, ori.y, ori.z, ori.w = euler_to_quaternion(float(x[2]), float(x[3]), float(x[4]))
     lin = msg.twist.twist.linear
     lin.x, lin.y, lin.z = float(x[5]), float(x[6]), 0.0
-    omega = euler_rate_matrix(x[2], x[3], x[4]) @ x[7:10]
+    # omega = euler_rate_matrix(phi) @ phi_dot, written out (this runs at 100 Hz per robot)
+    cy, sy = math.cos(x[3]), math.sin(x[3])
+    cz, sz = math.cos(x[4]), math.sin(x[4])
+    dx, dy, dz = float(x[7]), float(x[8]), float(x[9])
     ang = msg.twist.twist.angular
-    ang.x, ang.y, ang.z = float(omega[0]), float(omega[1]), float(omega[2])
+    ang.x, ang.y, ang.z = cy * cz * dx + sz * dy, -cy * sz * dx + cz * dy, sy * dx + dz
     return msg
 
 
