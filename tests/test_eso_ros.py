@@ -166,6 +166,37 @@ def test_eso_node_pairs_holds_resends_and_drops(probe, node_processes, tmp_path)
     assert eso_proc.stop() == 0, eso_proc.logs()
 
 
+def test_realtime_mode_uneven_stamps_and_decimation(probe, node_processes, tmp_path):
+    """Realtime: no waiting for commands, uneven periods handled; estimate_rate 100 Hz decimates
+    to the first measurement of each 10 ms bucket."""
+    p = probe("eso_realtime_probe")
+    meas_pub = p.node.create_publisher(JointState, topics.MEASUREMENT, p.reliable)
+    eso_proc = NodeProcess("ballbot_control.eso_node", ESO_ARGS + [
+        "-p", "mode:=realtime", "-p", "estimate_rate:=100.0"], tmp_path, name="eso_node_rt")
+    node_processes.append(eso_proc)
+    assert p.spin_until(lambda: meas_pub.get_subscription_count() > 0
+                        and p.node.count_publishers(topics.ESTIMATE) > 0, 30.0), eso_proc.logs()
+    p.spin_until(lambda: False, 0.5)
+    stamps_ms = [0, 2, 4, 7, 10, 13, 21, 22, 30]
+    for t in stamps_ms:
+        meas_pub.publish(_joint_state(t * MS, topics.COORDINATE_NAMES, _q_at(t * MS)))
+    assert p.spin_until(lambda: len(p.estimates) >= 4, 10.0), eso_proc.logs()
+    p.spin_until(lambda: False, 0.3)
+    assert [_stamp(m) for m in p.estimates] == [0, 10 * MS, 21 * MS, 30 * MS]
+    eso = ExtendedStateObserver(BallbotModel(), EsoConfig())
+    expected = {}
+    previous = None
+    for t in stamps_ms:
+        dt = None if previous is None else (t - previous) * 1e-3
+        expected[t] = eso.update(_q_at(t * MS), np.zeros(3), dt)
+        previous = t
+    for msg in p.estimates:
+        est = expected[_stamp(msg) // MS]
+        assert np.allclose(msg.position, est.q1, rtol=1e-12, atol=1e-12)
+        assert np.allclose(msg.effort, est.q3, rtol=1e-12, atol=1e-9)
+    assert eso_proc.stop() == 0, eso_proc.logs()
+
+
 # ---- lockstep with the sim node -------------------------------------------------------------
 SIM_DURATION = 3.0
 
