@@ -265,9 +265,12 @@ class SimNode(Node):
         for timer in (self._rt_timer, self._resend_timer, self._start_timer):
             if timer is not None:
                 timer.cancel()
-        for pub in [self._diag_pub, self._clock_pub, *self._meas_pubs, *self._gt_state_pubs,
-                    *self._gt_odom_pubs]:
-            pub.wait_for_all_acked(rclpy.duration.Duration(seconds=1.0))
+        # let reliable subscribers acknowledge the last messages (bounded: 1 wall s in all)
+        deadline = time.monotonic() + 1.0
+        for pub in [self._diag_pub, *self._gt_state_pubs, *self._gt_odom_pubs, *self._meas_pubs,
+                    self._clock_pub]:
+            left = max(deadline - time.monotonic(), 0.0)
+            pub.wait_for_all_acked(rclpy.duration.Duration(nanoseconds=int(left * 1e9)))
         rclpy.try_shutdown()
 
     def _finish(self) -> None:
