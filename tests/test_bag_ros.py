@@ -308,3 +308,23 @@ def test_player_paces_by_log_time_and_rate(tmp_path):
     finally:
         node.destroy_node()
         rclpy.try_shutdown(context=context)
+
+
+def test_use_sim_time_logs_clock_time(tmp_path, node_processes):
+    """--use-sim-time: log times come from /clock (here 1 s of sim time per message)."""
+    recorder = _recorder(tmp_path, "bag", "--topics", "/clock", "/st", "--use-sim-time")
+    node_processes.append(recorder)
+    streams = [("/clock", "rosgraph_msgs/msg/Clock", 200), ("/st", "std_msgs/msg/String", 100)]
+    pub = NodeProcess("tests.bag_graph", _pub_args(streams, 2.0, tmp_path / "p.json"),
+                      tmp_path / "logs", name="pub")
+    node_processes.append(pub)
+    _wait_file(tmp_path / "p.json", pub, 60)
+    time.sleep(0.3)
+    assert recorder.stop(timeout=20) == 0, _log(recorder)
+    assert "sim time /clock found" in _log(recorder)
+    messages = list(BagReader(tmp_path / "bag").messages())
+    assert messages
+    # sim time runs from 0 to 399 s here; wall-clock times would be ~1.7e18 ns
+    assert all(m.log_time <= 400 * 10**9 for m in messages)
+    assert max(m.log_time for m in messages) > 300 * 10**9
+    assert all(m.publish_time > 10**18 for m in messages)   # send time stays wall time
