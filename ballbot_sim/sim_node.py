@@ -14,7 +14,8 @@ at t_k and waits -- spinning its executor, no wall timer in the loop -- until ev
 valid command stamped exactly t_k; it then integrates the whole control period in one call per
 plant and publishes the measurements (and ground truth) on the way to t_{k+1}. Nothing came within
 ``resend_timeout`` wall seconds: the measurement and clock of t_k are sent again. Commands with
-any other stamp are ignored (counted), malformed ones dropped with a rate-limited warning.
+an older stamp (duplicate answers to a re-sent measurement) are ignored and counted; malformed
+ones, future stamps and stamps more than 1 s stale are dropped with a rate-limited warning.
 
 Real time: a wall timer paces the plant; each valid command is held (zero-order) from the next
 measurement instant until a newer one arrives; a control period without a command stamped at or
@@ -52,6 +53,7 @@ from ballbot_sim.sim_core import SimConfig, SimCore
 
 NODE_NAME = "sim_node"
 WARN_INTERVAL_S = 1.0
+STALE_NS = 1_000_000_000  # lockstep: a command older than this behind the awaited instant is bad
 _REASON_KEY = re.compile(r"\[.*\]|[-+]?\d[\d.e+-]*")  # a reason without its numbers and name lists
 
 
@@ -192,8 +194,15 @@ class SimNode(Node):
             self._on_realtime_command(i, stamp, u)
 
     def _on_lockstep_command(self, i: int, stamp: int, u: np.ndarray) -> None:
-        if not self._running or stamp != self.core.t_ns or self._pending[i] is not None:
-            self._ignored[i] += 1  # a resend answered twice, a stale or a future stamp
+        t_ns = self.core.t_ns
+        if self._running and (stamp > t_ns or stamp < t_ns - STALE_NS):
+            self._dropped[i] += 1  # nobody can answer a measurement not yet sent
+            self._warn(f"{i}:stamp", f"dropped wheel_torque_cmd on {self._cmd_topics[i]}: stamp "
+                       f"{stamp} ns is {'in the future' if stamp > t_ns else 'stale'} (awaiting "
+                       f"{t_ns} ns)")
+            return
+        if not self._running or stamp != t_ns or self._pending[i] is not None:
+            self._ignored[i] += 1  # a duplicate answer to a re-sent measurement
             return
         self._pending[i] = u
         if any(p is None for p in self._pending):

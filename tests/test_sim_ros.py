@@ -173,6 +173,8 @@ def test_malformed_commands_are_dropped_with_a_warning_and_the_run_goes_on(tmp_p
             msg = cv.torque_cmd_msg(t_ns, [0.0, 0.0, 0.0])
             msg.effort = [0.0, 0.0]      # wrongly sized, followed by a valid answer
             controller.pubs[""].publish(msg)
+        if k == 6:
+            controller.pubs[""].publish(cv.torque_cmd_msg(t_ns + 10 * CTRL_NS, [1.0, 1.0, 1.0]))
         return np.zeros(3)
 
     controller = Controller(policy)
@@ -187,9 +189,10 @@ def test_malformed_commands_are_dropped_with_a_warning_and_the_run_goes_on(tmp_p
     assert code == 0, log[-2000:]
     assert "dropped wheel_torque_cmd" in log and "non-finite" in log, log[-2000:]
     assert "expected 3 values, got 2" in log, log[-2000:]
+    assert "in the future" in log, log[-2000:]
     assert len(controller.gt[""]) == 21          # the run reached its end
     final = controller.diagnostics[-1]
-    assert final["state"] == "finished" and int(final["dropped_commands"]) == 2
+    assert final["state"] == "finished" and int(final["dropped_commands"]) == 3
     assert int(final["resends"]) >= 1
     assert all(np.all(np.isfinite(np.concatenate(s[1:]))) for s in controller.states())
 
