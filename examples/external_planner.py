@@ -8,10 +8,10 @@ It talks to the controller only through the standard topics (see docs/ARCHITECTU
    the sim times at which to be at each pose (``--untimed``: all zero, followed at the
    controller's nominal speed), and waits until the robot is within ``--tolerance`` of its end;
 3. sends a geometry_msgs/PoseStamped goal on ``/goal_pose`` (``--goal-topic``) and waits until
-   the robot is there;
+   the robot is there and slow;
 4. sends geometry_msgs/Twist on ``ballbot/cmd_vel`` at 10 Hz of sim time for ``--cmd-duration``
    s, then stops sending: the controller brakes its reference and holds; the script waits until
-   the robot is at rest.
+   the robot has stayed at rest (speed below ``--rest-speed``) for 1 s of sim time.
 
 Each phase prints one line ``phase NAME t=SIM_TIME x=.. y=..`` on stdout. Exit code 0 when
 every phase completed, 1 on a timeout, 130 on Ctrl-C.
@@ -157,9 +157,23 @@ class Planner:
         goal.pose.orientation.w = 1.0
         self.goal_pub.publish(goal)
 
-    def near(self, target, after: float = 0.0):
-        tol = self.args.tolerance
-        return lambda: self.now() >= after and math.dist(self.position(), target) <= tol
+    def near(self, target, after: float = 0.0, settled: bool = False):
+        """Condition: within --tolerance of ``target`` at sim time >= ``after`` (and slow)."""
+        tol, slow = self.args.tolerance, 2.0 * self.args.rest_speed
+        return lambda: (self.now() >= after and math.dist(self.position(), target) <= tol
+                        and (not settled or self.speed() < slow))
+
+    def at_rest(self, duration: float = 1.0):
+        """Condition: speed below --rest-speed for ``duration`` s of sim time without a break."""
+        since = [None]
+
+        def check() -> bool:
+            if self.speed() >= self.args.rest_speed:
+                since[0] = None
+                return False
+            since[0] = self.now() if since[0] is None else since[0]
+            return self.now() - since[0] >= duration
+        return check
 
     def run(self) -> None:
         a = self.args
@@ -174,7 +188,7 @@ class Planner:
         goal = tuple(a.goal) if a.goal else (pts[-1][0] - 0.8, pts[-1][1])
         self.send_goal(*goal)
         self.report("goal_sent")
-        self.spin_until(self.near(goal), "the goal")
+        self.spin_until(self.near(goal, settled=True), "the goal")
         self.report("goal_done")
         t_end = self.now() + a.cmd_duration
         next_t = self.now()
@@ -186,8 +200,7 @@ class Planner:
             next_t += 1.0 / CMD_RATE_HZ
             self.spin_until(lambda: self.now() >= min(next_t, t_end), "sim time")
         self.report("cmd_vel_stop")
-        t_quiet = self.now() + 1.0
-        self.spin_until(lambda: self.now() > t_quiet and self.speed() < a.rest_speed, "rest")
+        self.spin_until(self.at_rest(1.0), "rest")
         self.report("rest")
 
 

@@ -277,7 +277,7 @@ def test_external_planner_closed_loop(ros_node, tmp_path):
     # the cmd_vel burst moved the robot forward (+x, body frame at yaw ~0), then it came to rest
     moved = at(track, phases["rest"])[1] - at(track, phases["cmd_vel_start"])[1]
     assert 0.2 < moved < 0.8, moved
-    rest = track[track[:, 0] >= phases["rest"] - 0.5]
+    rest = track[track[:, 0] >= phases["rest"] - 1.0]
     assert len(rest) > 10 and np.max(np.hypot(rest[:, 3], rest[:, 4])) < 0.05
     assert np.ptp(rest[:, 1]) < 0.03 and np.ptp(rest[:, 2]) < 0.03
     # CBF safety throughout
