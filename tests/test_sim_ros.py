@@ -11,7 +11,7 @@ import time
 import numpy as np
 import pytest
 
-rclpy = pytest.importorskip("rclpy")
+import rclpy  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.serialization import deserialize_message  # noqa: E402
@@ -225,11 +225,8 @@ def test_realtime_counts_deadline_misses_without_commands(tmp_path):
     ("bogus:=1", "bogus"),
     ("model.m_a:=-1.0", "model.m_a"),
     ("control_rate:=0.0", "control_rate"),
-    ("control_rate:=30.0", "control_rate"),
-    ("measurement_rate:=-5.0", "measurement_rate"),
-    ("mode:=fast", "mode"),
-    ("initial_state:=[0.0, 0.0]", "initial_state"),
-])
+    ("control_rate:=30.0", "control_rate"),   # 33.3 ms is not a whole number of ns
+])  # the other fields' errors are covered in-process by tests/test_sim_core.py
 def test_bad_config_exits_2_with_one_line_naming_the_key(override, key):
     result = subprocess.run([sys.executable, "-m", "ballbot_sim.sim_node", *sim_args(override)],
                             cwd=REPO, capture_output=True, text=True, timeout=60)
