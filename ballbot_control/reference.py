@@ -1,0 +1,122 @@
+"""Reference trajectories for the NMPC: sample ``x_r`` (positions and velocities) over the horizon.
+
+Pure (numpy). A reference source is anything with ``sample(times) -> (K, 10)`` returning the
+reference state ``[q_r, q_r_dot]`` at sim times ``times`` [s]; the NMPC only uses that method,
+so later sources (goal poses, cmd_vel, issue 8) plug in beside :class:`TimedPath` and
+:class:`HoldPosition`.
+
+Conventions: tilts are referenced to 0 (upright); the yaw reference is ``yaw`` (0 by default, or
+a held value); planar velocities follow the path slope.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import numpy as np
+
+N_X = 10
+
+
+class ReferenceSource(Protocol):
+    """What the controller needs from a reference."""
+
+    def sample(self, times: np.ndarray) -> np.ndarray:
+        """Reference states at ``times`` [s], shape (K, 10)."""
+
+
+def _states(xy: np.ndarray, vxy: np.ndarray, yaw: float) -> np.ndarray:
+    out = np.zeros((xy.shape[0], N_X))
+    out[:, 0:2] = xy
+    out[:, 4] = yaw
+    out[:, 5:7] = vxy
+    return out
+
+
+class TimedPath:
+    """A piecewise-linear path through ``points`` reached at ``times``; holds the last point.
+
+    Parameters
+    ----------
+    times : array_like, shape (K,)
+        Strictly increasing times [s] (sim time) at which to be at each point; K >= 1.
+    points : array_like, shape (K, 2)
+        Positions [m].
+    yaw : float
+        Yaw reference [rad].
+
+    Before ``times[0]`` the first point is held; after ``times[-1]`` the last one. The velocity
+    reference is the slope of the active segment (0 while holding).
+    """
+
+    def __init__(self, times, points, yaw: float = 0.0):
+        t = np.asarray(times, dtype=float).reshape(-1)
+        p = np.asarray(points, dtype=float).reshape(-1, 2)
+        if t.size == 0 or t.size != p.shape[0]:
+            raise ValueError(f"times ({t.size}) and points ({p.shape[0]}) must be equal and >= 1")
+        if not (np.all(np.isfinite(t)) and np.all(np.isfinite(p)) and np.isfinite(yaw)):
+            raise ValueError("times, points and yaw must be finite")
+        if np.any(np.diff(t) <= 0.0):
+            raise ValueError("times must be strictly increasing")
+        self.times = t
+        self.points = p
+        self.yaw = float(yaw)
+        if t.size > 1:
+            self._slopes = np.diff(p, axis=0) / np.diff(t)[:, None]
+        else:
+            self._slopes = np.zeros((0, 2))
+
+    def positions(self, times) -> np.ndarray:
+        """Path positions at ``times`` [s], shape (K, 2) [m]."""
+        s = np.atleast_1d(np.asarray(times, dtype=float))
+        return np.stack([np.interp(s, self.times, self.points[:, 0]),
+                         np.interp(s, self.times, self.points[:, 1])], axis=1)
+
+    def velocities(self, times) -> np.ndarray:
+        """Path slope at ``times`` [s], shape (K, 2) [m/s]; 0 outside [times[0], times[-1])."""
+        s = np.atleast_1d(np.asarray(times, dtype=float))
+        out = np.zeros((s.size, 2))
+        if self.times.size < 2:
+            return out
+        inside = (s >= self.times[0]) & (s < self.times[-1])
+        i = np.clip(np.searchsorted(self.times, s, side="right") - 1, 0, self._slopes.shape[0] - 1)
+        out[inside] = self._slopes[i[inside]]
+        return out
+
+    def sample(self, times) -> np.ndarray:
+        """Reference states ``[x, y, 0, 0, yaw, vx, vy, 0, 0, 0]`` at ``times``, (K, 10)."""
+        return _states(self.positions(times), self.velocities(times), self.yaw)
+
+    @property
+    def end_time(self) -> float:
+        """Time of the last point [s]."""
+        return float(self.times[-1])
+
+
+class HoldPosition:
+    """Balance in place at ``position`` [m] with yaw ``yaw`` [rad] (used until a plan arrives)."""
+
+    def __init__(self, position, yaw: float = 0.0):
+        self.position = np.asarray(position, dtype=float).reshape(2)
+        self.yaw = float(yaw)
+
+    def sample(self, times) -> np.ndarray:
+        """Constant reference state, (K, 10)."""
+        k = np.atleast_1d(np.asarray(times, dtype=float)).size
+        return _states(np.repeat(self.position[None, :], k, axis=0), np.zeros((k, 2)), self.yaw)
+
+
+def from_waypoints(waypoints, speed: float, start_time: float = 0.0,
+                   yaw: float = 0.0) -> TimedPath:
+    """A :class:`TimedPath` following ``waypoints`` (K, 2) at constant ``speed`` [m/s] from
+    ``start_time`` [s] (the scenario-file reference)."""
+    w = np.asarray(waypoints, dtype=float).reshape(-1, 2)
+    if not speed > 0.0:
+        raise ValueError(f"speed must be > 0, got {speed}")
+    seg = np.linalg.norm(np.diff(w, axis=0), axis=1)
+    keep = np.concatenate(([True], seg > 0.0))
+    w = w[keep]
+    if w.shape[0] == 1:
+        return TimedPath([start_time], w, yaw)
+    arc = np.concatenate(([0.0], np.cumsum(np.linalg.norm(np.diff(w, axis=0), axis=1))))
+    return TimedPath(start_time + arc / speed, w, yaw)
