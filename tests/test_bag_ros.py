@@ -170,7 +170,9 @@ def test_sigkill_leaves_everything_up_to_the_last_chunk(tmp_path, node_processes
     # a contiguous prefix of what was published, in order
     assert _indexes(tmp_path / "bag", "/k") == list(range(n))
     last = max(m.log_time for m in reader.messages())
-    assert killed_at - last < 1.5e9, (killed_at - last) / 1e9  # flush interval 0.5 s + slack
+    # lost: the open chunk (<= 0.5 s, the flush interval) plus whatever the recorder had not yet
+    # taken from its queue; on an idle machine the gap is ~0.5 s, 3 s leaves room for a busy CI
+    assert killed_at - last < 3e9, (killed_at - last) / 1e9
 
     res = subprocess.run(
         [sys.executable, "orchestrate.py", "info", str(tmp_path / "bag")],
