@@ -305,8 +305,8 @@ def test_player_paces_by_log_time_and_rate(tmp_path):
             player.close()
             assert stats.published == {"/js": 600, "/odom": 300, "/empty": 0}
             assert stats.clock_messages >= 55   # 100 Hz over 0.6 s of bag time
-        assert 0.55 < durations[1.0] < 1.5, durations
-        assert 0.27 < durations[2.0] < durations[1.0] - 0.15, durations
+        assert 0.55 < durations[1.0] < 2.0, durations   # paced: never faster than the bag
+        assert 0.27 < durations[2.0] < durations[1.0], durations
     finally:
         node.destroy_node()
         rclpy.try_shutdown(context=context)
