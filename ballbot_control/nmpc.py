@@ -13,13 +13,17 @@ fallbacks in :mod:`ballbot_control.nmpc_fallback`, the CBF and relevance filter 
 Design choices (see the README for the measurements behind them)
 -----------------------------------------------------------------
 * Horizon ``T = horizon`` (default 0.5 s, Table 1) split into ``N = T / step`` shooting
-  intervals (default 25 x 20 ms, i.e. the control period, so the warm-start shift is exact).
+  intervals (default 10 x 50 ms; the warm start is shifted by interpolation, since the control
+  period is 20 ms). 25 x 20 ms doubles the QP and the solve time for no measured gain.
 * Cost: Table 1's ``Q = I_5`` on the coordinate error, small velocity weights (``weights_qdot``,
   0.1) that damp the tracking, input weight ``R = 0.1 I_3`` (Table 1 gives none), all scaled by
   ``dt`` (a Riemann sum of the paper's integral), plus the terminal cost ``e_N' P e_N`` with
   ``P`` the DARE solution of the RK4 linearization about upright with the same stage weights.
   Without constraints and near upright the NMPC then reproduces the infinite-horizon LQR.
-* CBF decay: ``gamma = 1 - exp(-lambda dt)`` from Table 1's ``lambda = 10``.
+* CBF decay: ``gamma = 1 - exp(-lambda dt)`` from Table 1's ``lambda = 10``. The CBF holds
+  at the shooting nodes of the nominal model; between nodes and under model error the plant can
+  dip slightly inside (measured: up to 2.3 mm on paper_moving), so every safety radius is
+  inflated by ``safety_margin`` (default 0.02 m). ``min_h`` is reported with that radius.
 * Failure handling: a failed QP/NLP, a non-finite answer or a solve longer than
   ``time_budget`` [wall s] uses the shifted previous solution, then a balance-and-brake LQR;
   each use is counted in :attr:`NmpcResult.fallback_count`. ``time_budget = None`` disables the
@@ -69,6 +73,7 @@ class NmpcConfig:
     use_disturbance_compensation: bool = True
     cbf_lambda: float = 10.0
     robot_radius: float = 0.0
+    safety_margin: float = 0.02
     max_obstacles: int = 4
     reach_speed: float = 1.0
     relevance_margin: float = 0.5
@@ -102,6 +107,8 @@ class NmpcConfig:
                 f"must be in (0, 90), got {self.tilt_limit_deg}")
         require(self.cbf_lambda > 0.0, "cbf_lambda", f"must be > 0, got {self.cbf_lambda}")
         require(self.robot_radius >= 0.0, "robot_radius", f"must be >= 0, got {self.robot_radius}")
+        require(self.safety_margin >= 0.0, "safety_margin",
+                f"must be >= 0, got {self.safety_margin}")
         require(self.max_obstacles >= 0, "max_obstacles", f"must be >= 0, got {self.max_obstacles}")
         require(self.reach_speed >= 0.0, "reach_speed", f"must be >= 0, got {self.reach_speed}")
         require(self.slack_weight_l1 >= 0.0 and self.slack_weight_l2 > 0.0, "slack_weight_l2",
@@ -281,7 +288,8 @@ class Nmpc:
             return cbf.Relevant(np.zeros(0), [], 0, 0)
         c, v, r, ids = cbf.obstacle_arrays(obstacles, t_ns)
         return cbf.select_relevant(x0[0:2], float(np.hypot(x0[5], x0[6])), c, v, r, ids,
-                                   self.n_slots, cfg.horizon, cfg.robot_radius,
+                                   self.n_slots, cfg.horizon,
+                                   cfg.robot_radius + cfg.safety_margin,
                                    cfg.reach_speed, cfg.relevance_margin)
 
     def _result(self, u, w, status, success, iters, solve_time, rel, kind) -> NmpcResult:

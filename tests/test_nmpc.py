@@ -1,0 +1,147 @@
+"""NMPC core (pure, in-process): LQR equivalence, stabilization, avoidance, fallbacks, paper runs.
+
+The plant is the model's own RK4 integrator at 1 ms (tests/nmpc_closed_loop.py); the controller
+sees the true state every 20 ms.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ballbot_control.nmpc import Nmpc, NmpcConfig, StateEstimate
+from ballbot_control.reference import HoldPosition, from_waypoints
+from ballbot_msgs_py.errors import ConfigError
+from ballbot_sim.dynamics import BallbotModel
+from tests import nmpc_closed_loop as cl
+
+MODEL = BallbotModel()
+UNBOUNDED = dict(use_cbf=False, torque_limit=1e3, tilt_limit_deg=89.0)
+
+
+@pytest.fixture(scope="module")
+def free_controller():
+    return Nmpc(NmpcConfig(**UNBOUNDED), MODEL)
+
+
+def test_first_control_matches_discrete_lqr_near_upright(free_controller):
+    # Unconstrained, terminal cost = DARE solution: the linear-quadratic part of the NMPC is
+    # exactly the infinite-horizon LQR of the RK4 linearization, so u_0 = -K x up to the
+    # model's nonlinearity, O(phi^2) ~ 1e-3 relative at 2 deg, and the QP tolerance.
+    for x in (np.r_[0, 0, 0, np.radians(2), 0, 0, 0, 0, 0, 0],
+              np.r_[0.05, -0.03, np.radians(-1.5), 0, 0, 0.1, 0, 0, 0.2, 0]):
+        free_controller.reset()
+        res = free_controller.step(StateEstimate(0, x), HoldPosition([0.0, 0.0]))
+        u_lqr = -free_controller.k_lqr @ x
+        assert res.success and res.fallback == "none"
+        np.testing.assert_allclose(res.u, u_lqr, rtol=0, atol=1e-2 * np.abs(u_lqr).max())
+
+
+def test_stabilizes_nonlinear_model_from_five_degrees(free_controller):
+    free_controller.reset()
+    x0 = np.zeros(10)
+    x0[3] = np.radians(5.0)
+    out = cl.run(free_controller, MODEL, x0, HoldPosition([0.0, 0.0]), [], 4.0, "none")
+    assert np.degrees(np.max(np.abs(out["x"][-1, 2:4]))) < 0.2
+    assert np.hypot(*out["x"][-1, 0:2]) < 0.02
+    assert out["fallback_count"] == 0
+
+
+def test_single_static_obstacle_on_the_path_is_avoided():
+    ctrl = Nmpc(NmpcConfig(), MODEL)
+    ref = from_waypoints([[0.0, 0.0], [2.0, 0.0]], 0.3)
+    obstacle = ((1.0, 0.05), (0.0, 0.0), 0.2)      # centre 5 cm off the path
+    no_cbf = cl.run(Nmpc(NmpcConfig(use_cbf=False), MODEL), MODEL, np.zeros(10), ref,
+                    [obstacle], 9.0, "none")
+    assert no_cbf["min_clearance"] < -0.1           # the path itself collides
+    out = cl.run(ctrl, MODEL, np.zeros(10), ref, [obstacle], 9.0, "none")
+    assert out["min_clearance"] >= 0.0
+    assert np.hypot(out["x"][-1, 0] - 2.0, out["x"][-1, 1]) < 0.1
+    assert out["fallback_count"] == 0
+
+
+def test_obstacle_count_changes_without_rebuild():
+    ctrl = Nmpc(NmpcConfig(max_obstacles=3), MODEL)
+    solver = ctrl.solver
+    from ballbot_msgs_py.obstacle_markers import ObstacleEstimate
+    ref = HoldPosition([0.0, 0.0])
+    for k, count in enumerate((0, 1, 10, 2, 40)):
+        obs = [ObstacleEstimate(i, (0.6 + 0.1 * i, 0.3), (0, 0), 0.1, 0) for i in range(count)]
+        res = ctrl.step(StateEstimate(k * 20_000_000, np.zeros(10)), ref, obs)
+        assert res.active_obstacles == min(count, 3) and res.success
+        assert ctrl.solver is solver
+        if count:
+            assert res.min_h > 0.0 and res.slack_max < 1e-6
+        else:
+            assert res.min_h == np.inf
+
+
+def test_forced_failure_falls_back_to_shifted_plan_then_lqr():
+    ctrl = Nmpc(NmpcConfig(), MODEL)
+    x = np.zeros(10)
+    x[2] = np.radians(3.0)
+    res = ctrl.step(StateEstimate(0, x), HoldPosition([0.0, 0.0]))
+    assert res.success
+    # from now on every solve is "late": time budget 0
+    object.__setattr__(ctrl, "config", ctrl.config.replace(time_budget=0.0))
+    f = cl.plant(MODEL, "none")
+    kinds = []
+    for k in range(1, 150):
+        x = np.asarray(f(x, res.u, 0.0)).ravel()
+        res = ctrl.step(StateEstimate(k * 20_000_000, x), HoldPosition([0.0, 0.0]))
+        assert np.all(np.isfinite(res.u)) and np.all(np.abs(res.u) <= 5.0)
+        assert not res.success
+        kinds.append(res.fallback)
+    # the 0.5 s plan covers 25 control periods (j = 1..24 of 50 ms intervals), then LQR
+    assert kinds[:24] == ["shifted"] * 24 and set(kinds[24:]) == {"lqr"}
+    assert res.fallback_count == 149
+    assert np.degrees(np.max(np.abs(x[2:4]))) < 1.0           # the LQR holds balance
+    assert np.hypot(x[5], x[6]) < 0.05                        # and brakes
+
+
+def test_non_finite_estimate_gives_finite_torque_and_counts():
+    ctrl = Nmpc(NmpcConfig(solver="sqp_rti", sqp_iterations=0, initial_sqp_iterations=0), MODEL)
+    res = ctrl.step(StateEstimate(0, np.zeros(10)), HoldPosition([0, 0]))
+    assert res.fallback == "lqr" and res.fallback_count == 1 and np.all(res.u == 0.0)
+    bad = np.full(10, np.nan)
+    res = ctrl.step(StateEstimate(20_000_000, bad), HoldPosition([0, 0]))
+    assert np.all(np.isfinite(res.u)) and res.fallback_count == 2
+
+
+def test_config_errors_name_the_field():
+    from ballbot_msgs_py.config import from_mapping
+    with pytest.raises(ConfigError, match="step"):
+        NmpcConfig(horizon=0.5, step=0.03)
+    with pytest.raises(ConfigError, match="solver"):
+        from_mapping(NmpcConfig, {"solver": "magic"})
+    with pytest.raises(ConfigError, match="qp_solver"):
+        NmpcConfig(qp_solver="nope")
+
+
+@pytest.mark.slow
+def test_ipopt_reference_agrees_with_rti_on_one_step():
+    x = np.r_[0.1, 0, 0, np.radians(3), 0, 0, 0, 0, 0, 0]
+    ref = from_waypoints([[0.0, 0.0], [3.0, 3.0]], 0.3536)
+    u = {}
+    for solver in ("ipopt", "sqp_rti"):
+        ctrl = Nmpc(NmpcConfig(solver=solver), MODEL)
+        res = ctrl.step(StateEstimate(0, x), ref, [])
+        assert res.success, res.status
+        u[solver] = res.u
+    np.testing.assert_allclose(u["sqp_rti"], u["ipopt"], atol=1e-3)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["paper_static", "paper_moving"])
+def test_paper_scenarios_in_process(name):
+    out = cl.paper(name, NmpcConfig(), MODEL)
+    assert out["min_clearance"] >= 0.0
+    assert out["final_error"] < 0.1
+    assert out["peak_tilt_deg"] < 20.0
+    assert out["fallback_count"] == 0
+
+
+@pytest.mark.slow
+def test_paper_static_collides_without_cbf():
+    out = cl.paper("paper_static", NmpcConfig(use_cbf=False), MODEL)
+    assert out["min_clearance"] < 0.0
