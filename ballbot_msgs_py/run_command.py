@@ -40,6 +40,8 @@ NODE_NAMES = ("sim_node", "eso_node", "nmpc_node", "obstacles_node")
 MODULES = {"sim_node": "ballbot_sim.sim_node", "eso_node": "ballbot_control.eso_node",
            "nmpc_node": "ballbot_control.nmpc_node",
            "obstacles_node": "ballbot_obstacles.obstacles_node"}
+#: Nodes that read the plant model (config/model.yaml); the obstacle node does not.
+MODEL_NODES = ("sim_node", "eso_node", "nmpc_node")
 DISCOVERY_RANGES = ("LOCALHOST", "SUBNET", "SYSTEM_DEFAULT", "OFF")
 READY_TIMEOUT_S = 60.0
 
@@ -95,7 +97,9 @@ def node_argv(node: str, namespace: str, options: RunOptions, scenario_path: str
 
     ``others`` are the other robots' RobotSpecs: the obstacle node tracks their ``ballbot/odom``.
     """
-    argv = [sys.executable, "-m", MODULES[node], "--params-file", str(CONFIG / "model.yaml")]
+    argv = [sys.executable, "-m", MODULES[node]]
+    if node in MODEL_NODES:
+        argv += ["--params-file", str(CONFIG / "model.yaml")]
     own = CONFIG / f"{node}.yaml"
     if own.exists():
         argv += ["--params-file", str(own)]
@@ -222,10 +226,11 @@ def _run(scenario, scenario_path, duration, options, env, out_dir, log_dir, stop
         if options.bag:
             recorder = sup.start("recorder", recorder_argv(options.bag))
             failure = _wait_recorder(monitor, recorder, stop)
-        for spec in scenario.robot_specs:
+        specs = scenario.robot_specs
+        for i, spec in enumerate(specs):
+            others = tuple(o for j, o in enumerate(specs) if j != i)
             for node in ("obstacles_node", "eso_node", "nmpc_node"):
                 name = f"{spec.namespace}/{node}" if spec.namespace else node
-                others = tuple(o for o in scenario.robot_specs if o is not spec)
                 nodes.append(sup.start(name, node_argv(node, spec.namespace, options,
                                                        scenario_path, duration, others,
                                                        scenario)))
@@ -247,7 +252,10 @@ def _run(scenario, scenario_path, duration, options, env, out_dir, log_dir, stop
         # Everyone at once (bounded exit time); the recorder gets longer to finalize the bag.
         sup.stop_all(timeout=1.5, order=list(reversed(nodes)) + ([recorder] if recorder else []),
                      timeouts={"recorder": 3.0})
-        wall = t_end - (t_sim_start if t_sim_start is not None else wall0)
+        # Wall time of the simulation itself: from the first ground truth (after the nodes'
+        # start-up and compilation) to the simulator's exit.
+        start = monitor.first_truth_wall or t_sim_start or wall0
+        wall = max(t_end - start, 0.0)
         truth, est, diags = monitor.snapshot()
         executor.shutdown(timeout_sec=1.0)
         spinner.join(timeout=2.0)
@@ -285,15 +293,19 @@ def _death(child) -> str:
 
 
 def _wait_recorder(monitor, recorder, stop) -> str | None:
-    """Wait until the recorder subscribes to the (latched) scenario topic."""
-    deadline = time.monotonic() + READY_TIMEOUT_S
-    while time.monotonic() < deadline and stop.signum is None:
-        if recorder.poll() is not None:
-            return _death(recorder)
-        if monitor.scenario_recorded():
-            return None
-        time.sleep(0.05)
-    return None if stop.signum is not None else "the recorder did not start recording"
+    """Wait until the recorder subscribes to every topic of the run (see announce_topics)."""
+    wanted = monitor.announce_topics()
+    try:
+        deadline = time.monotonic() + READY_TIMEOUT_S
+        while time.monotonic() < deadline and stop.signum is None:
+            if recorder.poll() is not None:
+                return _death(recorder)
+            if monitor.scenario_recorded() and all(monitor.recorded(t) for t in wanted):
+                return None
+            time.sleep(0.05)
+        return None if stop.signum is not None else "the recorder did not subscribe in time"
+    finally:
+        monitor.drop_announcements()
 
 
 def _wait_ready(monitor, scenario, sup, stop) -> str | None:
@@ -328,7 +340,8 @@ def _watch(monitor, sup, sim, stop, options, wall0) -> str | None:
             return _death(child)
         now = time.monotonic()
         if show and now - last_print > 0.25:
-            t_sim, wall = monitor.sim_time(), now - wall0
+            t_sim = monitor.sim_time()
+            wall = now - (monitor.first_truth_wall or now)
             print(f"\r  sim {t_sim:7.2f} s   wall {wall:7.2f} s   RTF "
                   f"{t_sim / wall if wall > 0 else 0:5.2f}", end="", file=sys.stderr, flush=True)
             last_print = now

@@ -15,11 +15,14 @@ and records, for ``summary.json``, each robot's ground truth and estimate and ev
 from __future__ import annotations
 
 import threading
+import time
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
-from nav_msgs.msg import Path
+from nav_msgs.msg import Odometry, Path
+from rosgraph_msgs.msg import Clock
+from visualization_msgs.msg import MarkerArray
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
@@ -28,9 +31,14 @@ from std_msgs.msg import String
 from ballbot_msgs_py import topics
 
 SCENARIO_TOPIC = "/ballbot/scenario"
+#: Node-name prefix of ballbot_msgs_py.bag_recorder's node.
+RECORDER_PREFIX = "ballbot_bag_recorder"
 LATCHED = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
                      reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+ANNOUNCE = QoSProfile(depth=100, history=HistoryPolicy.KEEP_LAST,
+                      reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.VOLATILE)
 #: Deep reliable queue: a busy orchestrator must not lose ground-truth samples.
 STREAM = QoSProfile(depth=5000, history=HistoryPolicy.KEEP_LAST,
                     reliability=ReliabilityPolicy.RELIABLE)
@@ -114,6 +122,8 @@ class RunMonitor(Node):
         self.truth: dict[str, _Track] = {}
         self.estimate: dict[str, _Track] = {}
         self.diagnostics: list[tuple[int, str, dict[str, str]]] = []
+        #: time.monotonic() when the first ground truth arrived (the run's wall-clock start).
+        self.first_truth_wall: float | None = None
         self._latched = []
         pub = self.create_publisher(String, SCENARIO_TOPIC, LATCHED)
         pub.publish(String(data=scenario_text))
@@ -132,14 +142,16 @@ class RunMonitor(Node):
                 self._plans.append((pub, plan))
                 self.plan_topics[ns] = topic
             self.create_subscription(JointState, robot_topic(ns, topics.GROUND_TRUTH_STATE),
-                                     self._adder(self.truth[ns]), STREAM)
+                                     self._adder(self.truth[ns], truth=True), STREAM)
             self.create_subscription(JointState, robot_topic(ns, topics.ESTIMATE),
                                      self._adder(self.estimate[ns]), STREAM)
         self.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diagnostics, STREAM)
 
-    def _adder(self, track: _Track):
+    def _adder(self, track: _Track, truth: bool = False):
         def callback(msg: JointState) -> None:
             with self._lock:
+                if truth and self.first_truth_wall is None:
+                    self.first_truth_wall = time.monotonic()
                 track.add(msg)
         return callback
 
@@ -168,6 +180,34 @@ class RunMonitor(Node):
         """True when some other node (the recorder) subscribes to the scenario topic."""
         return any(info.node_name != self.get_name()
                    for info in self.get_subscriptions_info_by_topic(SCENARIO_TOPIC))
+
+    def recorded(self, topic: str) -> bool:
+        """True when the bag recorder subscribes to ``topic``."""
+        return any(info.node_name.startswith(RECORDER_PREFIX)
+                   for info in self.get_subscriptions_info_by_topic(topic))
+
+    def announce_topics(self) -> list[str]:
+        """Create silent publishers on every topic of the run, so a recorder subscribes early.
+
+        The recorder subscribes to a topic once it has a publisher (to learn its QoS). These
+        placeholders (reliable, volatile: the nodes' profile) let it subscribe before the nodes
+        exist, so it misses none of their first messages. They never publish; drop them with
+        :meth:`drop_announcements` before the nodes start. Returns the topic names.
+        """
+        kinds = [(topics.CLOCK, Clock), (topics.DIAGNOSTICS, DiagnosticArray)]
+        for spec in self.scenario.robot_specs:
+            kinds += [(robot_topic(spec.namespace, name), cls) for name, cls in (
+                (topics.MEASUREMENT, JointState), (topics.GROUND_TRUTH_STATE, JointState),
+                (topics.GROUND_TRUTH_ODOM, Odometry), (topics.WHEEL_TORQUE_CMD, JointState),
+                (topics.ESTIMATE, JointState), (topics.ODOM, Odometry),
+                (topics.OBSTACLES, MarkerArray), (topics.PREDICTED_PATH, Path))]
+        self._announced = [self.create_publisher(cls, name, ANNOUNCE) for name, cls in kinds]
+        return [name for name, _ in kinds]
+
+    def drop_announcements(self) -> None:
+        for pub in getattr(self, "_announced", []):
+            self.destroy_publisher(pub)
+        self._announced = []
 
     def republish_plans(self) -> None:
         """Publish every plan again, for subscribers that are not transient local."""
