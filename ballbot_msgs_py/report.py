@@ -9,8 +9,8 @@ Figures (PNG, matplotlib Agg), per robot (file names get ``<namespace>_`` with s
 ``torques.png``      wheel torques: applied (ground truth) and commanded
 ``solve_time.png``   NMPC solve time per control step
 
-Obstacle positions come from the recorded ``ballbot/obstacles`` messages; without any, from the
-scenario's analytic motion. ``summary.json`` has the keys of ``orchestrate.py run``'s.
+Scenario obstacles are drawn at their analytic positions; other obstacles the obstacle node
+published (tracked robots) come from the recorded ``ballbot/obstacles`` messages. ``summary.json`` has the keys of ``orchestrate.py run``'s.
 """
 
 from __future__ import annotations
@@ -34,21 +34,25 @@ def _plt():
 
 
 def _obstacle_tracks(data, scenario, ns: str, t_truth: np.ndarray):
-    """{id: (stamps_s (K,), centres (K, 2), radius)} from the bag, or the scenario's analytic."""
+    """{id: (stamps_s (K,), centres (K, 2), radius)} of every obstacle.
+
+    Scenario obstacles (ids 0..M-1) at their analytic position on the ground-truth stamps (a
+    bag may lack the first obstacle messages, and they carry noise when it is on); anything else
+    the obstacle node published (tracked robots) from the recorded markers.
+    """
+    t = t_truth if t_truth.size else np.array([0.0, scenario.duration])
+    out = {i: (t, np.asarray(o.position) + np.outer(t, o.velocity), o.radius)
+           for i, o in enumerate(scenario.obstacles)}
     tracks: dict[int, list] = {}
     for stamp, obs in data.obstacles.get(ns, []):
         for ob in obs:
-            tracks.setdefault(ob.id, []).append((stamp * 1e-9, ob.position[0], ob.position[1],
-                                                 ob.radius))
-    if tracks:
-        out = {}
-        for oid, rows in tracks.items():
-            a = np.asarray(sorted(rows))
-            out[oid] = (a[:, 0], a[:, 1:3], float(a[-1, 3]))
-        return out
-    t = t_truth if t_truth.size else np.array([0.0, scenario.duration])
-    return {i: (t, np.asarray(o.position) + np.outer(t, o.velocity), o.radius)
-            for i, o in enumerate(scenario.obstacles)}
+            if ob.id not in out:
+                tracks.setdefault(ob.id, []).append((stamp * 1e-9, ob.position[0],
+                                                     ob.position[1], ob.radius))
+    for oid, rows in tracks.items():
+        a = np.asarray(sorted(rows))
+        out[oid] = (a[:, 0], a[:, 1:3], float(a[-1, 3]))
+    return out
 
 
 def _at(times: np.ndarray, values: np.ndarray, t: float) -> np.ndarray:
@@ -79,7 +83,7 @@ def fig_trajectory(plt, path, scenario, truth, ref, tracks, robot_radius, title)
     if ref is not None:
         rt = np.linspace(0.0, t_end, 400)
         rp = ref.positions(rt)
-        ax.plot(rp[:, 0], rp[:, 1], "k--", lw=1.2, label="reference")
+        ax.plot(rp[:, 0], rp[:, 1], "k--", lw=1.2, label="reference", zorder=5)
     if t.size:
         p = truth.position
         ax.plot(p[:, 0], p[:, 1], color="tab:blue", lw=1.8, label="ballbot (ground truth)")
