@@ -1,0 +1,34 @@
+# nmpc_node parameters (ballbot_control/nmpc_node.py). Units: Hz, s, m, N m, deg.
+# The plant model comes from config/model.yaml (model.* keys); pass both files.
+nmpc_node:
+  ros__parameters:
+    control_rate: 50.0          # Hz of sim time; answers estimates stamped on this grid
+    mode: lockstep              # lockstep: wait for the obstacles of t_k | realtime: no waiting
+    obstacle_timeout: 0.5       # wall s to wait (lockstep) for the obstacle message of t_k
+    time_budget: 0.018          # wall s; a later solve uses the fallback (realtime mode only)
+    diagnostics_period: 1.0     # s of sim time between /diagnostics messages
+    frame_id: odom              # frame of the predicted path
+    nmpc:
+      horizon: 0.5              # s, Table 1's prediction horizon T
+      step: 0.05                # s, shooting interval (N = horizon / step = 10)
+      solver: sqp_rti           # sqp_rti (real-time iterations) | ipopt (the reference)
+      qp_solver: piqp           # QP of the RTI: piqp (fastest measured) | osqp | qpoases | ...
+      sqp_iterations: 1         # Gauss-Newton SQP iterations per control step
+      initial_sqp_iterations: 30  # on the first step (cold start)
+      max_iter: 200             # IPOPT iterations
+      compile: true             # compile the RTI's stage function to C (cached in .casadi_cache)
+      weights_q: [1.0, 1.0, 1.0, 1.0, 1.0]      # Table 1's Q = I5 on q - q_r
+      weights_qdot: [0.1, 0.1, 0.1, 0.1, 0.1]   # on q_dot - q_dot_r
+      weights_u: [0.1, 0.1, 0.1]                # input effort (Table 1 gives none)
+      torque_limit: 5.0         # N m per wheel (below the sim's 10 N m saturation)
+      tilt_limit_deg: 15.0      # |phi_x|, |phi_y| over the horizon
+      use_cbf: true             # ablation: false removes the CBF constraints
+      use_disturbance_compensation: true   # ablation: false ignores the ESO's d_hat
+      cbf_lambda: 10.0          # 1/s, Table 1; gamma = 1 - exp(-lambda step)
+      robot_radius: 0.0         # m, added to every obstacle radius
+      safety_margin: 0.02       # m, added as well (the CBF holds at the shooting nodes only)
+      max_obstacles: 4          # obstacle slots in the problem (relevance filter keeps nearest)
+      reach_speed: 1.0          # m/s the robot may add within the horizon (relevance test)
+      relevance_margin: 0.5     # m
+      slack_weight_l1: 1000.0   # CBF slack penalty (the slack is reported in diagnostics)
+      slack_weight_l2: 10000.0
