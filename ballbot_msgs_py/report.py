@@ -196,16 +196,15 @@ def fig_torques(plt, path, truth, cmd, title):
 
 def solve_series(diagnostics, namespace: str = ""):
     """(t (K,), solve_ms (K,)) of the controller statuses (of ``namespace`` when it has one)."""
-    from ballbot_msgs_py.run_metrics import SOLVE_KEYS, _number
+    from ballbot_msgs_py.run_metrics import solve_ms_of
     rows = {}
     for stamp, name, values in diagnostics:
         low = name.lower()
         if "nmpc" not in low or (namespace and namespace.strip("/") not in name):
             continue
-        for key in SOLVE_KEYS:
-            if key in values and _number(values[key]) is not None:
-                rows.setdefault(stamp, _number(values[key]))
-                break
+        value = solve_ms_of(values)
+        if value is not None:
+            rows.setdefault(stamp, value)
     if not rows:
         return np.zeros(0), np.zeros(0)
     s = np.array(sorted(rows))

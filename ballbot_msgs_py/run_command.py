@@ -40,6 +40,8 @@ NODE_NAMES = ("sim_node", "eso_node", "nmpc_node", "obstacles_node")
 MODULES = {"sim_node": "ballbot_sim.sim_node", "eso_node": "ballbot_control.eso_node",
            "nmpc_node": "ballbot_control.nmpc_node",
            "obstacles_node": "ballbot_obstacles.obstacles_node"}
+#: The controller reports every solve (one status per control step at 50 Hz) for the summary.
+NMPC_DIAGNOSTICS_PERIOD = 0.02
 #: Nodes that read the plant model (config/model.yaml); the obstacle node does not.
 MODEL_NODES = ("sim_node", "eso_node", "nmpc_node")
 DISCOVERY_RANGES = ("LOCALHOST", "SUBNET", "SYSTEM_DEFAULT", "OFF")
@@ -118,10 +120,14 @@ def node_argv(node: str, namespace: str, options: RunOptions, scenario_path: str
             overrides += [f"tracked_odometry_topics:={json.dumps(odoms)}",
                           f"tracked_radii:={json.dumps([float(o.radius) for o in others])}"]
     elif node == "nmpc_node":
+        spec = next((s for s in scenario.robot_specs if s.namespace == namespace), None)
+        overrides += [f"mode:={mode}", f"diagnostics_period:={NMPC_DIAGNOSTICS_PERIOD!r}"]
+        if spec is not None:
+            overrides.append(f"nmpc.robot_radius:={float(spec.radius)!r}")
         if options.no_cbf:
-            overrides.append("use_cbf:=false")
+            overrides.append("nmpc.use_cbf:=false")
         if options.no_disturbance_compensation:
-            overrides.append("use_disturbance_compensation:=false")
+            overrides.append("nmpc.use_disturbance_compensation:=false")
     for item in overrides:
         argv += ["-p", item]
     if namespace:

@@ -201,16 +201,26 @@ def _number(text: str) -> float | None:
 
 
 #: Diagnostic keys read from the controller's and the simulator's statuses.
-SOLVE_KEYS = ("solve_time_ms", "solve_ms", "last_solve_ms")
+#: (key, factor to ms): nmpc_node publishes ``solve_time`` in seconds.
+SOLVE_KEYS = (("solve_time_ms", 1.0), ("solve_ms", 1.0), ("solve_time", 1000.0))
 FALLBACK_KEYS = ("fallback_count", "fallbacks", "solver_fallbacks")
 DEADLINE_KEYS = ("deadline_misses", "missed_deadlines", "deadline_miss_count")
+
+
+def solve_ms_of(values: Mapping) -> float | None:
+    """The solve time [ms] in one controller status's values, or None."""
+    for key, factor in SOLVE_KEYS:
+        if key in values and _number(values[key]) is not None:
+            return _number(values[key]) * factor
+    return None
 
 
 def diagnostic_figures(records: Sequence[tuple[int, str, Mapping]]) -> dict:
     """Solve times and counters from ``/diagnostics`` records ``(stamp_ns, name, {key: value})``.
 
     Solve times: one sample per (status name, stamp) from the first key of :data:`SOLVE_KEYS`
-    present in a status whose name mentions ``nmpc``. Fallbacks and deadline misses are
+    present in a status whose name mentions ``nmpc`` (the orchestrator sets the controller's
+    diagnostics period to its control period, so every solve is seen). Fallbacks and deadline misses are
     cumulative counters: the last value of each status is taken, summed over statuses.
     """
     solve: dict[tuple[str, int], float] = {}
@@ -218,10 +228,9 @@ def diagnostic_figures(records: Sequence[tuple[int, str, Mapping]]) -> dict:
     misses: dict[str, float] = {}
     for stamp, name, values in records:
         if "nmpc" in name.lower():
-            for key in SOLVE_KEYS:
-                if key in values and _number(values[key]) is not None:
-                    solve.setdefault((name, stamp), _number(values[key]))
-                    break
+            value = solve_ms_of(values)
+            if value is not None:
+                solve.setdefault((name, stamp), value)
         for table, keys in ((fallbacks, FALLBACK_KEYS), (misses, DEADLINE_KEYS)):
             for key in keys:
                 if key in values and _number(values[key]) is not None:

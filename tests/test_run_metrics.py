@@ -101,7 +101,7 @@ def test_solve_stats_and_diagnostics():
     s = rm.solve_stats([1.0, 2.0, 3.0, 4.0, 100.0])
     assert s["median"] == 3.0 and s["max"] == 100.0 and s["count"] == 5
     assert s["p95"] == pytest.approx(4.0 + 0.8 * 96.0)
-    records = [(0, "nmpc_node: controller", {"solve_time_ms": "2.0", "fallback_count": "0"}),
+    records = [(0, "nmpc_node: controller", {"solve_time": "0.002", "fallback_count": "0"}),   # s
                (0, "nmpc_node: controller", {"solve_time_ms": "2.0"}),           # duplicate
                (20, "nmpc_node: controller", {"solve_time_ms": "4.0", "fallback_count": "3"}),
                (40, "sim_node: plant", {"deadline_misses": "2"}),
