@@ -167,7 +167,8 @@ def _wait_for(predicate, timeout):
 
 
 @pytest.mark.ros
-@pytest.mark.parametrize("victim", ["ballbot_control.eso_node", "ballbot_sim.sim_node"])
+@pytest.mark.parametrize("victim", ["ballbot_control.eso_node", "ballbot_control.nmpc_node",
+                                    "ballbot_sim.sim_node"])
 def test_killed_node_is_named_and_everything_stops(tmp_path, victim):
     from mcap.reader import make_reader
     from tests.ros_harness import assert_no_leftovers
