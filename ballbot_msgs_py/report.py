@@ -60,11 +60,26 @@ def _at(times: np.ndarray, values: np.ndarray, t: float) -> np.ndarray:
     return values[i]
 
 
+def closest_approaches(truth, tracks, t_end: float) -> np.ndarray:
+    """Snapshot instants [s]: start, end, and each moving obstacle's closest approach."""
+    out = [0.0, t_end]
+    t = truth.t
+    for ts, centres, _ in tracks.values():
+        if t.size < 2 or len(centres) < 2 or np.ptp(centres, axis=0).max() <= 1e-6:
+            continue
+        px = np.interp(ts, t, truth.position[:, 0])
+        py = np.interp(ts, t, truth.position[:, 1])
+        out.append(float(ts[np.argmin(np.hypot(px - centres[:, 0], py - centres[:, 1]))]))
+    out = np.unique(np.round(out, 1))
+    return out if out.size >= SNAPSHOTS else np.unique(np.round(np.concatenate(
+        [out, np.linspace(0.0, t_end, SNAPSHOTS)]), 1))
+
+
 def fig_trajectory(plt, path, scenario, truth, ref, tracks, robot_radius, title):
     fig, ax = plt.subplots(figsize=(6.5, 6.0))
     t = truth.t
     t_end = float(t[-1]) if t.size else scenario.duration
-    instants = np.linspace(0.0, t_end, SNAPSHOTS)
+    instants = closest_approaches(truth, tracks, t_end)
     cmap = plt.get_cmap("viridis")
     for oid, (ts, centres, radius) in tracks.items():
         moving = np.ptp(centres, axis=0).max() > 1e-6 if len(centres) > 1 else False
@@ -77,7 +92,7 @@ def fig_trajectory(plt, path, scenario, truth, ref, tracks, robot_radius, title)
         ax.plot(centres[:, 0], centres[:, 1], color="tab:red", lw=0.8, ls="--", alpha=0.6)
         for k, ti in enumerate(instants):
             c = _at(ts, centres, ti)
-            ax.add_patch(plt.Circle(c, radius, color=cmap(k / max(SNAPSHOTS - 1, 1)),
+            ax.add_patch(plt.Circle(c, radius, color=cmap(k / max(len(instants) - 1, 1)),
                                     alpha=0.35))
             ax.annotate(f"O{oid}\n{ti:.1f}s", c, ha="center", va="center", fontsize=7)
     if ref is not None:
@@ -89,7 +104,9 @@ def fig_trajectory(plt, path, scenario, truth, ref, tracks, robot_radius, title)
         ax.plot(p[:, 0], p[:, 1], color="tab:blue", lw=1.8, label="ballbot (ground truth)")
         for k, ti in enumerate(instants):
             c = _at(t, p[:, :2], ti)
-            ax.plot(*c, "o", color=cmap(k / max(SNAPSHOTS - 1, 1)), ms=6, mec="k")
+            ax.plot(*c, "o", color=cmap(k / max(len(instants) - 1, 1)), ms=6, mec="k")
+            ax.annotate(f"{ti:.1f}s", c, xytext=(4, -10), textcoords="offset points",
+                        fontsize=7)
         ax.plot(*p[0, :2], "ks", ms=6, label="start")
     ax.set_aspect("equal")
     ax.set_xlabel("x [m]")
@@ -143,8 +160,9 @@ def fig_cbf(plt, path, values, title):
     for oid, (ts, h) in sorted(values.items()):
         ax.plot(ts, h, label=f"h_{oid} (min {h.min():.3f})" if h.size else f"h_{oid}")
     ax.axhline(0.0, color="k", lw=1.0)
+    ax.set_yscale("symlog", linthresh=0.05)     # resolves the approach to h = 0
     ax.set_xlabel("t [s]")
-    ax.set_ylabel("h [m^2]")
+    ax.set_ylabel("h [m^2] (symlog)")
     ax.set_title(title + ": CBF per obstacle (safe when h >= 0)", fontsize=9)
     ax.grid(alpha=0.3)
     if values:
