@@ -180,9 +180,10 @@ def test_killed_node_is_named_and_everything_stops(tmp_path, victim):
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             start_new_session=True)
     try:
-        sim = _wait_for(lambda: _pids_of("ballbot_sim.sim_node"), 90)
-        assert sim, "the simulator never started"
-        time.sleep(3.0)                                   # mid-run
+        log = tmp_path / "logs" / "sim_node.log"
+        assert _wait_for(lambda: log.exists() and "starting at t = 0" in log.read_text(), 120), \
+            "the simulator never started"
+        time.sleep(2.0)                                   # mid-run
         assert proc.poll() is None, proc.communicate()
         pids = _pids_of(victim)
         assert len(pids) == 1
@@ -205,3 +206,42 @@ def test_killed_node_is_named_and_everything_stops(tmp_path, victim):
     with open(files[0], "rb") as f:
         count = sum(1 for _ in make_reader(f).iter_messages())
     assert count > 0
+
+
+@pytest.mark.ros
+def test_sigterm_stops_the_run_and_finalizes_the_bag(tmp_path):
+    import json
+
+    from mcap.reader import make_reader
+    from tests.ros_harness import assert_no_leftovers
+
+    bag = tmp_path / "bag"
+    scenario = str(REPO / "config" / "scenarios" / "paper_moving.yaml")
+    proc = subprocess.Popen(ORCH + ["run", scenario, "--bag", str(bag), "--out", str(tmp_path),
+                                    "--quiet"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    try:
+        log = tmp_path / "logs" / "sim_node.log"
+        assert _wait_for(lambda: log.exists() and "starting at t = 0" in log.read_text(), 120)
+        time.sleep(2.0)
+        assert proc.poll() is None
+        proc.send_signal(signal.SIGTERM)
+        t0 = time.monotonic()
+        _, err = proc.communicate(timeout=30)
+        elapsed = time.monotonic() - t0
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 130, err
+    assert elapsed < 5.0 and "interrupted" in err
+    time.sleep(0.3)
+    assert_no_leftovers()
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["status"] == "interrupted" and summary["sim_time_s"] < 15.0
+    with open(sorted(bag.glob("*.mcap"))[0], "rb") as f:
+        reader = make_reader(f)
+        assert reader.get_summary() is not None          # finalized: summary section written
+        topics = {c.topic for c in reader.get_summary().channels.values()}
+    assert "/ballbot/ground_truth/state" in topics
