@@ -276,9 +276,7 @@ class Nmpc:
             self.fallback.accept(inputs, t_ns)
             return self._result(self.fallback.clip(inputs[0]), w, status, True, iters,
                                 solve_time, rel, "none")
-        u, kind = self.fallback.command(x0, t_ns)
-        if not ok:
-            self._w = None if self._w is None else self._w
+        u, kind = self.fallback.command(x0, t_ns)   # a failed solve keeps the old warm start
         return self._result(u, w if ok else None, status + (" (late)" if late else ""), False,
                             iters, solve_time, rel, kind)
 
