@@ -233,20 +233,29 @@ def _run(scenario, scenario_path, duration, options, env, out_dir, log_dir, stop
             recorder = sup.start("recorder", recorder_argv(options.bag))
             failure = _wait_recorder(monitor, recorder, stop)
         specs = scenario.robot_specs
-        for i, spec in enumerate(specs):
-            others = tuple(o for j, o in enumerate(specs) if j != i)
-            for node in ("obstacles_node", "eso_node", "nmpc_node"):
-                name = f"{spec.namespace}/{node}" if spec.namespace else node
-                nodes.append(sup.start(name, node_argv(node, spec.namespace, options,
-                                                       scenario_path, duration, others,
-                                                       scenario)))
-        failure = failure or _wait_ready(monitor, scenario, sup, stop)
+
+        def start_nodes(kinds):
+            for i, spec in enumerate(specs):
+                others = tuple(o for j, o in enumerate(specs) if j != i)
+                for node in kinds:
+                    name = f"{spec.namespace}/{node}" if spec.namespace else node
+                    nodes.append(sup.start(name, node_argv(node, spec.namespace, options,
+                                                           scenario_path, duration, others,
+                                                           scenario)))
+        # Controllers first (they hold their plans before sim time starts), then the sim, then
+        # the ESOs. The sim starts once its measurements have a subscriber: with a bag that is
+        # the recorder (subscribed in advance), so the recorder is matched to the sim before
+        # t = 0 and misses no ground truth; the sim re-sends t = 0 until the ESO answers.
+        if failure is None:
+            start_nodes(("obstacles_node", "nmpc_node"))
+            failure = _wait_ready(monitor, scenario, sup, stop)
         sim = None
         if failure is None and stop.signum is None:
             sim = sup.start("sim_node", node_argv("sim_node", "", options, scenario_path,
                                                   duration, scenario=scenario))
             nodes.append(sim)
             t_sim_start = time.monotonic()
+            start_nodes(("eso_node",))
             _say(options, f"run {scenario.name}: {len(sup.children)} processes, "
                           f"{duration:g} s of sim time, "
                           f"{'real time' if options.realtime else 'lockstep'}; logs in {log_dir}")
