@@ -46,6 +46,9 @@ from sensor_msgs.msg import JointState
 
 NODE_NAME = "eso_node"
 NS = 1_000_000_000
+#: A measurement more than this ahead of the newest one is refused (sim time advances in steps of
+#: one measurement period; a stamp far ahead would make every later real measurement "old").
+MAX_MEASUREMENT_JUMP_NS = NS
 
 
 @dataclasses.dataclass(frozen=True)
@@ -135,6 +138,7 @@ class EsoNode(Node):
                        "dropped_commands": 0, "uneven_periods": 0}
         self._residual_sq = 0.0
         self._residual_n = 0
+        self._newest_measurement_ns: int | None = None
 
         self.estimate_pub = self.create_publisher(JointState, topics.ESTIMATE, STREAM)
         self.odom_pub = self.create_publisher(Odometry, topics.ODOM, STREAM)
@@ -162,6 +166,14 @@ class EsoNode(Node):
             self.counts["dropped_commands"] += 1
             self._warn(f"dropped wheel_torque_cmd: {exc}")
             return
+        newest = self._newest_measurement_ns
+        if newest is not None and stamp > newest + self.config.control_period_ns:
+            # a command answers an estimate of a measurement already sent; one stamped later
+            # would be taken as the latest and make every real command after it "out of order"
+            self.counts["dropped_commands"] += 1
+            self._warn(f"dropped wheel_torque_cmd stamped {stamp} ns, in the future of the newest "
+                       f"measurement ({newest} ns)")
+            return
         if not self.pairing.add_command(stamp, u):
             latest = self.pairing.latest_command_ns
             if stamp != latest:  # an exact repeat is a controller resend: nothing to do
@@ -177,7 +189,15 @@ class EsoNode(Node):
             self.counts["dropped_measurements"] += 1
             self._warn(f"dropped measurement: {exc}")
             return
+        newest = self._newest_measurement_ns
+        if newest is not None and stamp > newest + MAX_MEASUREMENT_JUMP_NS:
+            self.counts["dropped_measurements"] += 1
+            self._warn(f"dropped measurement stamped {stamp} ns: more than "
+                       f"{MAX_MEASUREMENT_JUMP_NS / NS:g} s after the newest ({newest} ns)")
+            return
         arrival = self.pairing.add_measurement(stamp, q)
+        if arrival is Arrival.QUEUED:
+            self._newest_measurement_ns = stamp
         if arrival is Arrival.RESEND:
             if self._last_published is not None and self._last_published[0] == stamp:
                 self.estimate_pub.publish(self._last_published[1])
