@@ -24,7 +24,7 @@ import dataclasses
 import sys
 import time
 
-from ballbot_msgs_py import topics
+from ballbot_msgs_py import qos, topics
 from ballbot_msgs_py.config import require, to_flat_dict
 from ballbot_msgs_py.errors import ConfigError
 from ballbot_msgs_py.node_runtime import run_node
@@ -146,10 +146,10 @@ class ObstaclesNode(Node):
         self._warming = 0
         self._n_obstacles = 0
 
-        reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
         sensor = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
-        self.pub = self.create_publisher(MarkerArray, topics.OBSTACLES, reliable)
-        self.diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, reliable)
+        # the run's stream depth, so a recorder or a slow controller never loses a snapshot
+        self.pub = self.create_publisher(MarkerArray, topics.OBSTACLES, qos.STREAM)
+        self.diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, qos.DIAGNOSTICS)
         # best effort matches both reliable and best-effort /clock publishers
         self.create_subscription(Clock, topics.CLOCK, self._on_clock, sensor)
         for index, topic in enumerate(config.tracked_odometry_topics):
