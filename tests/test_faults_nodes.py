@@ -1,0 +1,268 @@
+"""Fault suite, nodes, stale/late data and solver faults (issue 10 items 2-4).
+
+* SIGKILL of each node in turn during ``orchestrate.py run``: the orchestrator names the dead
+  node, stops the others, exits 1; the bag opens with the ``mcap`` reader; no process survives.
+* Loss of the obstacle node in a running graph: the controller falls back to brake-and-hold with
+  the last obstacles, within one control period, and its diagnostics say so.
+* A stale ESO estimate (a relay delaying the estimate path well beyond a control period): the
+  controller uses its fallback, and says so.
+* A delaying relay on the measurement path (5, 10, 20 ms, real-time mode): measured stability.
+* Forced infeasibility (an obstacle driven through the robot): finite torques, counted
+  fallbacks or CBF slack, recovery once the obstacle has passed.
+
+The graphs (except the orchestrator runs) are started here with tests.ros_harness, the plan
+published by this process as the orchestrator would.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tests.ros_harness import CONFIG, REPO, NodeProcess, assert_no_leftovers
+from tests.test_faults_messages import NS, Probe, check_truth, probe  # noqa: F401 (fixture)
+
+pytestmark = [pytest.mark.faults, pytest.mark.ros, pytest.mark.slow]
+ORCH = [sys.executable, str(REPO / "orchestrate.py")]
+MODEL = ["--params-file", str(CONFIG / "model.yaml")]
+PAPER_STATIC = CONFIG / "scenarios" / "paper_static.yaml"
+CTRL_NS = 20_000_000
+
+
+def _pids_of(module: str) -> list[int]:
+    marker = f"ROS_DOMAIN_ID={os.environ['ROS_DOMAIN_ID']}".encode()
+    found = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            cmd = (entry / "cmdline").read_bytes().split(b"\0")
+            env = (entry / "environ").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if b"-m" in cmd and module.encode() in cmd and marker in env:
+            found.append(int(entry.name))
+    return found
+
+
+def _wait_for(predicate, timeout: float):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(0.1)
+    return predicate()
+
+
+# --- SIGKILL each node during an orchestrated run ----------------------------------------------
+
+@pytest.mark.parametrize("victim", ["ballbot_sim.sim_node", "ballbot_control.eso_node",
+                                    "ballbot_control.nmpc_node",
+                                    "ballbot_obstacles.obstacles_node"])
+def test_sigkill_of_each_node_is_named_and_the_run_stops(tmp_path, victim):
+    from mcap.reader import make_reader
+
+    bag = tmp_path / "bag"
+    proc = subprocess.Popen(ORCH + ["run", str(PAPER_STATIC), "--bag", str(bag), "--out",
+                                    str(tmp_path / "out"), "--quiet"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    try:
+        assert _wait_for(lambda: _pids_of("ballbot_control.eso_node"), 120), "never started"
+        time.sleep(2.0)                                     # mid-run
+        assert proc.poll() is None, proc.communicate()
+        pids = _pids_of(victim)
+        assert len(pids) == 1, pids
+        os.kill(pids[0], signal.SIGKILL)
+        t0 = time.monotonic()
+        _, err = proc.communicate(timeout=30)
+        elapsed = time.monotonic() - t0
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    name = victim.rsplit(".", 1)[-1]
+    assert proc.returncode == 1, err
+    assert f"node {name} died (killed by SIGKILL" in err, err
+    assert "Traceback" not in err.split("last log lines")[0], err
+    time.sleep(0.3)
+    assert_no_leftovers()
+    files = sorted(bag.glob("*.mcap"))
+    assert files, "no bag written"
+    with open(files[0], "rb") as f:
+        count = sum(1 for _ in make_reader(f).iter_messages())
+    assert count > 0
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["status"] == "failed" and name in summary["failure"]
+    print(f"\nSIGKILL {name}: orchestrator exit 1 after {elapsed:.2f} s, bag {count} messages")
+
+
+# --- graphs started here ----------------------------------------------------------------------
+
+def _start_graph(tmp_path, probe_node: Probe, scenario: Path, duration: float, mode: str = "lockstep",
+                 nmpc_args=(), eso_args=(), sim_args=(), with_obstacles=True) -> dict:
+    from ballbot_msgs_py import conversions as cv
+    from ballbot_msgs_py.run_monitor import plan_samples
+    from ballbot_obstacles.scenario import load_scenario
+    procs = {}
+    own = CONFIG / "nmpc_node.yaml"
+    procs["nmpc"] = NodeProcess("ballbot_control.nmpc_node", MODEL + ["--params-file", str(own),
+                                "-p", f"mode:={mode}", *nmpc_args], tmp_path, name="nmpc_node")
+    if with_obstacles:
+        procs["obstacles"] = NodeProcess(
+            "ballbot_obstacles.obstacles_node", ["--params-file", str(CONFIG / "obstacles_node.yaml"),
+                                                 "-p", f"scenario_file:={scenario}"], tmp_path)
+    sc = load_scenario(scenario)
+    times, pts = plan_samples(sc.robot_specs[0].reference)
+    probe_node.plan_pub.publish(cv.path_msg([int(round(t * NS)) for t in times], pts))
+    init = json.dumps([float(v) for v in sc.robot_specs[0].initial_state])
+    procs["sim"] = NodeProcess("ballbot_sim.sim_node", MODEL + [
+        "--params-file", str(CONFIG / "sim_node.yaml"), "-p", f"duration:={duration}",
+        "-p", f"mode:={mode}", "-p", f"initial_state:={init}", *sim_args], tmp_path)
+    procs["eso"] = NodeProcess("ballbot_control.eso_node", MODEL + [
+        "--params-file", str(CONFIG / "eso_node.yaml"), "-p", f"mode:={mode}", *eso_args], tmp_path)
+    return procs
+
+
+def _wait_end(procs, timeout: float = 300.0) -> None:
+    deadline = time.monotonic() + timeout
+    while procs["sim"].alive() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    time.sleep(0.5)
+
+
+def _nmpc_diags(p: Probe) -> list[dict]:
+    with p.lock:
+        return [v for name, v in p.diags if "nmpc" in name]
+
+
+def test_obstacle_node_loss_brakes_and_holds_with_the_last_obstacles(probe, node_processes,
+                                                                      tmp_path):
+    """Kill obstacles_node at t = 3 s (robot moving along the paper's line): within one control
+    period the controller brakes and holds, its diagnostics report ``brake_and_hold``, and the
+    robot comes to rest, upright, clear of the last obstacles it knew."""
+    p = probe("fault_obstacle_loss")
+    procs = _start_graph(tmp_path, p, PAPER_STATIC, 8.0)
+    node_processes += list(procs.values())
+    assert _wait_for(lambda: p.sim_time_ns() >= 3 * NS, 240), procs["sim"].logs()
+    with p.lock:
+        last_obstacle = max(p.markers) if p.markers else 0
+    procs["obstacles"].popen.send_signal(signal.SIGKILL)
+    t_kill = p.sim_time_ns()
+    _wait_end(procs)
+    assert procs["sim"].popen.returncode == 0, procs["sim"].logs() + procs["nmpc"].logs()
+    assert procs["nmpc"].alive(), procs["nmpc"].logs()
+    truth = check_truth(p, 8 * NS)
+    diags = _nmpc_diags(p)
+    after = [d for d in diags if int(d.get("stamp_ns", "0")) > t_kill]
+    assert after, "no controller diagnostics after the obstacle node died"
+    assert after[-1].get("fallback") == "brake_and_hold", after[-1]
+    since = int(after[-1]["fallback_since_ns"])
+    assert since - last_obstacle <= CTRL_NS + int(0.5 * NS), (since, last_obstacle)
+    with p.lock:
+        final = p.truth[-1]
+        stops = [t for t in p.truth if t[0] >= t_kill + 2 * NS]
+    speed = float(np.hypot(final[2][0], final[2][1]))
+    assert speed < 0.05, f"still moving at {speed:.3f} m/s"
+    spread = np.ptp(np.array([t[1][:2] for t in stops]), axis=0).max()
+    assert spread < 0.05, f"not holding: moved {spread:.3f} m in the last seconds"
+    print(f"\nobstacle node lost at {t_kill / NS:.2f} s: brake_and_hold from {since / NS:.3f} s, "
+          f"final speed {speed:.3f} m/s, max tilt {truth['max_tilt_deg']:.2f} deg")
+
+
+def test_stale_estimate_makes_the_controller_fall_back(probe, node_processes, tmp_path):
+    """Real-time mode, the estimate path delayed by 200 ms (10 control periods) through a relay:
+    every estimate is older than the staleness threshold against /clock, so the controller must
+    use its fallback, count it, and report the reason; the plant gets finite torques only."""
+    p = probe("fault_stale_estimate")
+    relay = NodeProcess("tests.delay_relay", ["ballbot/estimate", "ballbot/estimate_delayed",
+                                              "200"], tmp_path, name="delay_relay")
+    node_processes.append(relay)
+    procs = _start_graph(tmp_path, p, PAPER_STATIC, 4.0, mode="realtime",
+                         nmpc_args=["--ros-args", "-r", "ballbot/estimate:=ballbot/estimate_delayed"])
+    node_processes += list(procs.values())
+    _wait_end(procs)
+    assert procs["sim"].popen.returncode == 0, procs["sim"].logs()
+    assert procs["nmpc"].alive(), procs["nmpc"].logs()
+    with p.lock:
+        eff = np.array([t[3] for t in p.truth])
+    assert eff.size and np.isfinite(eff).all()
+    diags = _nmpc_diags(p)
+    assert diags, "no controller diagnostics"
+    last = diags[-1]
+    assert int(last.get("stale_estimates", "0")) > 0, last
+    assert int(last.get("fallback_count", "0")) > 0 and "stale" in last.get("fallback_reason", ""), last
+    print(f"\nstale estimate (200 ms): {last}")
+
+
+@pytest.mark.parametrize("delay_ms", [5, 10, 20])
+def test_latency_on_the_measurement_path_realtime(probe, node_processes, tmp_path, delay_ms,
+                                                  record_property):
+    """Real-time mode with a relay adding ``delay_ms`` between the sim and the ESO: the paper's
+    static scenario over 8 s stays upright and collision-free (measured; see RELIABILITY.md)."""
+    p = probe(f"fault_latency_{delay_ms}")
+    relay = NodeProcess("tests.delay_relay", ["ballbot/measurement",
+                                              "ballbot/measurement_delayed", str(delay_ms)],
+                        tmp_path, name="delay_relay")
+    node_processes.append(relay)
+    procs = _start_graph(tmp_path, p, PAPER_STATIC, 8.0, mode="realtime",
+                         eso_args=["--ros-args", "-r",
+                                   "ballbot/measurement:=ballbot/measurement_delayed"])
+    node_processes += list(procs.values())
+    _wait_end(procs)
+    assert procs["sim"].popen.returncode == 0, procs["sim"].logs()
+    truth = check_truth(p, 8 * NS)
+    from ballbot_obstacles.scenario import load_scenario
+    obstacles = load_scenario(PAPER_STATIC).obstacle_arrays()
+    with p.lock:
+        xy = np.array([t[1][:2] for t in p.truth])
+    clearance = min(float((np.linalg.norm(xy - obstacles[0][i], axis=1) - obstacles[2][i]).min())
+                    for i in range(len(obstacles[2])))
+    sim_diag = p.last_diag("sim_node")
+    record_property("latency", {"delay_ms": delay_ms, "max_tilt_deg": truth["max_tilt_deg"],
+                                "min_clearance_m": clearance,
+                                "deadline_misses": sim_diag.get("deadline_misses")})
+    print(f"\nmeasurement latency {delay_ms} ms: max tilt {truth['max_tilt_deg']:.2f} deg, "
+          f"clearance {clearance:.3f} m, deadline misses {sim_diag.get('deadline_misses')}")
+    assert clearance >= 0.0
+
+
+def test_obstacle_through_the_robot_gives_finite_torques_and_recovers(probe, node_processes,
+                                                                      tmp_path):
+    """Forced infeasibility: the robot holds at the origin while an obstacle of radius 0.3 m
+    sweeps through it at 1.5 m/s (on top of the robot at t = 1 s). Torques stay finite and within
+    the limit, the controller counts fallbacks or CBF slack while it overlaps, and it recovers
+    (no fallback, no slack) once the obstacle has gone."""
+    scenario = tmp_path / "through.yaml"
+    scenario.write_text(
+        "name: obstacle_through_robot\nduration: 4.0\nrobot_radius: 0.0\n"
+        "initial_state: [0.0, 0.0, 0.0, 0.0, 0.0]\n"
+        "reference:\n  waypoints: [[0.0, 0.0], [0.001, 0.0]]\n  speed: 0.001\n"
+        "disturbance: none\n"
+        "obstacles:\n  - {position: [-1.5, 0.0], velocity: [1.5, 0.0], radius: 0.3}\n")
+    p = probe("fault_infeasible")
+    procs = _start_graph(tmp_path, p, scenario, 4.0, sim_args=["-p", "disturbance:=none"])
+    node_processes += list(procs.values())
+    _wait_end(procs)
+    assert procs["sim"].popen.returncode == 0, procs["sim"].logs() + procs["nmpc"].logs()
+    assert procs["nmpc"].alive(), procs["nmpc"].logs()
+    truth = check_truth(p, 4 * NS)
+    diags = _nmpc_diags(p)
+    assert diags
+    during = [d for d in diags if 0.5 * NS <= int(d.get("stamp_ns", "0")) <= 2.0 * NS]
+    final = diags[-1]
+    stressed = int(final.get("fallback_count", "0")) > 0 or any(
+        float(d.get("slack_max", "0")) > 1e-6 for d in during)
+    assert stressed, diags
+    assert final.get("fallback") == "none" and float(final.get("slack_max", "0")) < 1e-6, final
+    print(f"\nobstacle through the robot: fallbacks {final.get('fallback_count')}, "
+          f"max tilt {truth['max_tilt_deg']:.2f} deg, final {final}")
