@@ -133,7 +133,7 @@ def _start_graph(tmp_path, probe_node: Probe, scenario: Path, duration: float, m
     return procs
 
 
-def _wait_end(procs, timeout: float = 300.0) -> None:
+def _wait_end(procs, timeout: float = 120.0) -> None:
     deadline = time.monotonic() + timeout
     while procs["sim"].alive() and time.monotonic() < deadline:
         time.sleep(0.05)
@@ -158,7 +158,7 @@ def test_obstacle_node_loss_brakes_and_holds_with_the_last_obstacles(probe, node
         last_obstacle = max(p.markers) if p.markers else 0
     procs["obstacles"].popen.send_signal(signal.SIGKILL)
     t_kill = p.sim_time_ns()
-    _wait_end(procs)
+    _wait_end(procs, 60.0)
     assert procs["sim"].popen.returncode == 0, procs["sim"].logs() + procs["nmpc"].logs()
     assert procs["nmpc"].alive(), procs["nmpc"].logs()
     truth = check_truth(p, 8 * NS)
