@@ -87,7 +87,7 @@ def bad_measurements(t_ns: int) -> list[tuple[str, JointState]]:
 class Probe:
     """The controller and attacker: an rclpy node spun in a background thread."""
 
-    def __init__(self, name: str):
+    def __init__(self, name: str, attacker: bool = True):
         self.node = rclpy.create_node(name)
         self.lock = threading.Lock()
         self.truth: list[tuple[int, np.ndarray, np.ndarray, np.ndarray]] = []
@@ -98,11 +98,12 @@ class Probe:
         n.create_subscription(JointState, topics.GROUND_TRUTH_STATE, self._on_truth, STREAM)
         n.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diag, DIAGNOSTICS)
         n.create_subscription(MarkerArray, topics.OBSTACLES, self._on_markers, 10)
-        self.cmd_pub = n.create_publisher(JointState, topics.WHEEL_TORQUE_CMD, STREAM)
-        self.meas_pub = n.create_publisher(JointState, topics.MEASUREMENT, STREAM)
-        self.est_pub = n.create_publisher(JointState, topics.ESTIMATE, STREAM)
-        self.clock_pub = n.create_publisher(Clock, topics.CLOCK, CLOCK)
-        self.obst_pub = n.create_publisher(MarkerArray, topics.OBSTACLES, 10)
+        if attacker:  # (a command publisher would let the sim start before the controller)
+            self.cmd_pub = n.create_publisher(JointState, topics.WHEEL_TORQUE_CMD, STREAM)
+            self.meas_pub = n.create_publisher(JointState, topics.MEASUREMENT, STREAM)
+            self.est_pub = n.create_publisher(JointState, topics.ESTIMATE, STREAM)
+            self.clock_pub = n.create_publisher(Clock, topics.CLOCK, CLOCK)
+            self.obst_pub = n.create_publisher(MarkerArray, topics.OBSTACLES, 10)
         self.plan_pub = n.create_publisher(Path, topics.PLAN, LATCHED)
         self.executor = SingleThreadedExecutor()
         self.executor.add_node(n)
@@ -148,8 +149,8 @@ def probe():
     rclpy.init()
     made: list[Probe] = []
 
-    def make(name: str) -> Probe:
-        made.append(Probe(name))
+    def make(name: str, attacker: bool = True) -> Probe:
+        made.append(Probe(name, attacker))
         return made[-1]
     yield make
     for p in made:

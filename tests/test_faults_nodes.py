@@ -150,7 +150,7 @@ def test_obstacle_node_loss_brakes_and_holds_with_the_last_obstacles(probe, node
     """Kill obstacles_node at t = 3 s (robot moving along the paper's line): within one control
     period the controller brakes and holds, its diagnostics report ``brake_and_hold``, and the
     robot comes to rest, upright, clear of the last obstacles it knew."""
-    p = probe("fault_obstacle_loss")
+    p = probe("fault_obstacle_loss", attacker=False)
     procs = _start_graph(tmp_path, p, PAPER_STATIC, 8.0)
     node_processes += list(procs.values())
     assert _wait_for(lambda: p.sim_time_ns() >= 3 * NS, 240), procs["sim"].logs()
@@ -183,7 +183,7 @@ def test_stale_estimate_makes_the_controller_fall_back(probe, node_processes, tm
     """Real-time mode, the estimate path delayed by 200 ms (10 control periods) through a relay:
     every estimate is older than the staleness threshold against /clock, so the controller must
     use its fallback, count it, and report the reason; the plant gets finite torques only."""
-    p = probe("fault_stale_estimate")
+    p = probe("fault_stale_estimate", attacker=False)
     relay = NodeProcess("tests.delay_relay", ["ballbot/estimate", "ballbot/estimate_delayed",
                                               "200"], tmp_path, name="delay_relay")
     node_processes.append(relay)
@@ -209,7 +209,7 @@ def test_latency_on_the_measurement_path_realtime(probe, node_processes, tmp_pat
                                                   record_property):
     """Real-time mode with a relay adding ``delay_ms`` between the sim and the ESO: the paper's
     static scenario over 8 s stays upright and collision-free (measured; see RELIABILITY.md)."""
-    p = probe(f"fault_latency_{delay_ms}")
+    p = probe(f"fault_latency_{delay_ms}", attacker=False)
     relay = NodeProcess("tests.delay_relay", ["ballbot/measurement",
                                               "ballbot/measurement_delayed", str(delay_ms)],
                         tmp_path, name="delay_relay")
@@ -249,7 +249,7 @@ def test_obstacle_through_the_robot_gives_finite_torques_and_recovers(probe, nod
         "reference:\n  waypoints: [[0.0, 0.0], [0.001, 0.0]]\n  speed: 0.001\n"
         "disturbance: none\n"
         "obstacles:\n  - {position: [-1.5, 0.0], velocity: [1.5, 0.0], radius: 0.3}\n")
-    p = probe("fault_infeasible")
+    p = probe("fault_infeasible", attacker=False)
     procs = _start_graph(tmp_path, p, scenario, 4.0, sim_args=["-p", "disturbance:=none"])
     node_processes += list(procs.values())
     _wait_end(procs)
