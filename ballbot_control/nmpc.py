@@ -79,6 +79,8 @@ class NmpcConfig:
     relevance_margin: float = 0.5
     slack_weight_l1: float = 1.0e3
     slack_weight_l2: float = 1.0e4
+    tilt_slack_weight_l1: float = 1.0e3
+    tilt_slack_weight_l2: float = 1.0e5
     time_budget: float | None = None
 
     def __post_init__(self):
@@ -113,6 +115,8 @@ class NmpcConfig:
         require(self.reach_speed >= 0.0, "reach_speed", f"must be >= 0, got {self.reach_speed}")
         require(self.slack_weight_l1 >= 0.0 and self.slack_weight_l2 > 0.0, "slack_weight_l2",
                 "slack weights must be >= 0 (l1) and > 0 (l2)")
+        require(self.tilt_slack_weight_l1 >= 0.0 and self.tilt_slack_weight_l2 > 0.0,
+                "tilt_slack_weight_l2", "tilt slack weights must be >= 0 (l1) and > 0 (l2)")
         require(self.time_budget is None or self.time_budget >= 0.0, "time_budget",
                 f"must be >= 0 s or null, got {self.time_budget}")
 

@@ -155,9 +155,15 @@ class RtiSolver:
             block(r0, pr.iu[k], m)
             rows.append(r0 + np.arange(m))
             cols.append(pr.i_s[k])
+        t0 = c0 + m * n
+        for k in range(n):                                   # soft tilt rows of x_{k+1}
+            r0 = t0 + 4 * k
+            for j, angle in enumerate((2, 2, 3, 3)):
+                rows.append(np.array([r0 + j, r0 + j]))
+                cols.append(np.array([pr.ix[k + 1, angle], pr.i_t[k]]))
         r = np.concatenate(rows).astype(np.int64)
         c = np.concatenate(cols).astype(np.int64)
-        n_g = c0 + m * n
+        n_g = t0 + 4 * n
         order = np.lexsort((r, c))                            # column-major (CSC) order
         col_counts = np.bincount(c, minlength=pr.nw)
         colind = np.concatenate([[0], np.cumsum(col_counts)]).astype(np.int64)
@@ -180,6 +186,7 @@ class RtiSolver:
         for k in range(n):
             parts += [casadi.vec(cx[:, N_X * k:N_X * (k + 1)].T),
                       casadi.vec(cu[:, N_U * k:N_U * (k + 1)].T), casadi.DM.ones(m)]
+        parts.append(casadi.DM(np.tile([1.0, -1.0, 1.0, 1.0, 1.0, -1.0, 1.0, 1.0], n)))
         vals = casadi.vertcat(*parts)
         return vals[self.perm.tolist()]
 
@@ -199,6 +206,7 @@ class RtiSolver:
             g = [xs[0] - x0, (xs[1:] - np.asarray(x_next).T).ravel()]
             if m:
                 g.append((np.asarray(c).T + w[pr.i_s]).ravel())
+            g.append(pr.tilt_values(w))
             g = np.concatenate(g)
             grad = self.grad(w, p)
             sol = self.qp(h=self.h, g=grad, a=a, lba=pr.lbg - g, uba=pr.ubg - g,

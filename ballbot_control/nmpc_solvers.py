@@ -4,7 +4,7 @@ Pure (numpy + CasADi). :class:`OcpProblem` builds, once, the NLP
 
 ``min_w f(w, p)  s.t.  lbg <= g(w, p) <= ubg,  lbw <= w <= ubw``
 
-with ``w = [X (10 x (N+1)), U (3 x N), S (M x N)]`` stacked column by column, and a parameter
+with ``w = [X (10 x (N+1)), U (3 x N), S (M x N), S_tilt (N)]`` stacked column by column, and a parameter
 vector of fixed size ``p = [x_0 (10), d_hat (5), X_ref (10 x (N+1)), slots (5 M)]``.
 
 * Dynamics: ``x_{k+1} = F(x_k, u_k)``, one RK4 step of ``x_dot = f(x, u, 0) + [0; d_hat]``
@@ -15,7 +15,11 @@ vector of fixed size ``p = [x_0 (10), d_hat (5), X_ref (10 x (N+1)), slots (5 M)
   below uses it exactly and only neglects the constraints' curvature.
 * CBF: per stage and slot, ``h(F(x_k, u_k), t_{k+1}) - (1 - gamma) h(x_k, t_k) + s_{k,i} >= 0``
   (:mod:`ballbot_control.cbf`), ``s >= 0``.
-* Bounds: ``|u| <= torque_limit``; ``|phi_x|, |phi_y| <= tilt_limit`` for ``x_1 .. x_N``.
+* Bounds: ``|u| <= torque_limit`` (hard). Tilt: ``|phi_x|, |phi_y| <= tilt_limit + s_tilt,k``
+  for ``x_1 .. x_N`` with one slack ``s_tilt,k >= 0`` per stage, weighted by
+  ``tilt_slack_weight_l1 / _l2``: soft, so that a state at k = 0 beyond the limit (or one the
+  torque bounds cannot bring back in one step) never makes the problem infeasible. Stage 0 is
+  the estimate itself and carries no tilt constraint.
 
 The stage function (RK4 step plus CBF residuals) is one SX function mapped over the horizon, so
 derivatives stay small and the generated C code loops over stages.
@@ -93,16 +97,18 @@ class OcpProblem:
                                      [x_next, cbf_out])
 
         # ---- decision variables and parameters --------------------------------------------
-        nw = N_X * (n + 1) + N_U * n + n_slots * n
+        nw = N_X * (n + 1) + N_U * n + n_slots * n + n
         w = casadi.MX.sym("w", nw)
         p = casadi.MX.sym("p", N_X + N_Q + N_X * (n + 1) + cbf.SLOT_SIZE * n_slots)
         self.ix = np.arange(N_X * (n + 1)).reshape(n + 1, N_X)
         self.iu = N_X * (n + 1) + np.arange(N_U * n).reshape(n, N_U)
         self.i_s = N_X * (n + 1) + N_U * n + np.arange(n_slots * n).reshape(n, n_slots)
+        self.i_t = N_X * (n + 1) + N_U * n + n_slots * n + np.arange(n)
         self.nw, self.np_ = nw, p.shape[0]
         X = casadi.reshape(w[:N_X * (n + 1)], N_X, n + 1)
         U = casadi.reshape(w[N_X * (n + 1):N_X * (n + 1) + N_U * n], N_U, n)
-        S = casadi.reshape(w[N_X * (n + 1) + N_U * n:], n_slots, n)
+        S = casadi.reshape(w[N_X * (n + 1) + N_U * n:nw - n], n_slots, n)
+        ST = w[nw - n:]
         x0 = p[0:N_X]
         d = p[N_X:N_X + N_Q]
         o = N_X + N_Q
@@ -115,10 +121,15 @@ class OcpProblem:
         g_parts = [X[:, 0] - x0, casadi.vec(X[:, 1:] - x_next_all)]
         if n_slots:
             g_parts.append(casadi.vec(cbf_all + S))
+        tilt = np.radians(cfg.tilt_limit_deg)
+        # per stage k = 1..N: phi_x - s, phi_x + s, phi_y - s, phi_y + s (see tilt_rows)
+        g_parts.append(casadi.vec(self.tilt_rows(X[2:4, 1:], ST.T)))
         g = casadi.vertcat(*g_parts)
         n_eq = N_X * (n + 1)
-        self.lbg = np.concatenate([np.zeros(n_eq), np.zeros(n_slots * n)])
-        self.ubg = np.concatenate([np.zeros(n_eq), np.full(n_slots * n, np.inf)])
+        self.tilt_lb = np.tile([-np.inf, -tilt, -np.inf, -tilt], n)
+        self.tilt_ub = np.tile([tilt, np.inf, tilt, np.inf], n)
+        self.lbg = np.concatenate([np.zeros(n_eq), np.zeros(n_slots * n), self.tilt_lb])
+        self.ubg = np.concatenate([np.zeros(n_eq), np.full(n_slots * n, np.inf), self.tilt_ub])
 
         # ---- cost ------------------------------------------------------------------------
         wq = np.concatenate([cfg.weights_q, cfg.weights_qdot])
@@ -131,17 +142,16 @@ class OcpProblem:
         if n_slots:
             cost += cfg.slack_weight_l1 * casadi.sum1(casadi.vec(S))
             cost += cfg.slack_weight_l2 * casadi.sumsqr(S)
+        cost += cfg.tilt_slack_weight_l1 * casadi.sum1(ST)
+        cost += cfg.tilt_slack_weight_l2 * casadi.sumsqr(ST)
 
         # ---- simple bounds ---------------------------------------------------------------
         lbw = np.full(nw, -np.inf)
         ubw = np.full(nw, np.inf)
-        tilt = np.radians(cfg.tilt_limit_deg)
-        for k in range(1, n + 1):
-            lbw[self.ix[k, 2:4]] = -tilt
-            ubw[self.ix[k, 2:4]] = tilt
         lbw[self.iu] = -cfg.torque_limit
         ubw[self.iu] = cfg.torque_limit
         lbw[self.i_s] = 0.0
+        lbw[self.i_t] = 0.0
         self.lbw, self.ubw = lbw, ubw
 
         self.w_sym, self.p_sym, self.f_sym, self.g_sym = w, p, cost, g
@@ -149,6 +159,28 @@ class OcpProblem:
         self.cost_fn = casadi.Function("nmpc_cost", [w, p], [cost])
         hess = casadi.hessian(cost, w)[0]
         self.hessian = casadi.Function("nmpc_hess", [w, p], [hess])(np.zeros(nw), np.zeros(self.np_))
+
+    @staticmethod
+    def tilt_rows(phi, s_tilt):
+        """Soft tilt rows (4, N): ``phi (2, N)`` of ``x_1..x_N`` and slacks ``s_tilt (1, N)``.
+
+        Rows per stage: ``phi_x - s <= tilt``, ``phi_x + s >= -tilt``, likewise ``phi_y``.
+        Works on CasADi and (with ``np.vstack``-compatible arrays) numpy inputs.
+        """
+        return casadi.vertcat(phi[0, :] - s_tilt, phi[0, :] + s_tilt,
+                              phi[1, :] - s_tilt, phi[1, :] + s_tilt)
+
+    def tilt_values(self, w) -> np.ndarray:
+        """Numeric soft-tilt rows (4 N,) in the order of ``g``."""
+        w = np.asarray(w)
+        phi = w[self.ix[1:, 2:4]]            # (N, 2)
+        s = w[self.i_t]
+        return np.stack([phi[:, 0] - s, phi[:, 0] + s, phi[:, 1] - s, phi[:, 1] + s],
+                        axis=1).ravel()
+
+    def tilt_slacks(self, w) -> np.ndarray:
+        """Tilt slacks (N,) [rad]."""
+        return np.asarray(w)[self.i_t]
 
     def pack(self, x0, d_hat, x_ref, slots) -> np.ndarray:
         """Parameter vector from the estimate (10,), d_hat (5,), X_ref (N+1, 10) and slots."""
