@@ -5,9 +5,15 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: venv test test-fast demo bench soak clean
+.PHONY: venv system-deps test test-fast demo bench soak clean
 
 venv: $(STAMP)
+
+# The network-namespace test (tests/test_netns.py) needs `ip` from iproute2. Install it when it
+# is missing and we are root (CI is); otherwise that test reports what is missing.
+system-deps:
+	@command -v ip >/dev/null 2>&1 || { [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1 \
+	  && (apt-get update -qq && apt-get install -y -qq iproute2 >/dev/null) || echo "note: iproute2 missing"; }
 
 $(STAMP): requirements.txt pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -16,7 +22,7 @@ $(STAMP): requirements.txt pyproject.toml
 	$(PY) -m pip install --quiet --no-deps -e .
 	@touch $(STAMP)
 
-test: $(STAMP)
+test: $(STAMP) system-deps
 	$(PY) -m pytest -q
 
 test-fast: $(STAMP)

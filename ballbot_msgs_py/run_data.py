@@ -108,6 +108,9 @@ def _split(topic: str, suffix: str) -> str | None:
 
 def read_run(path: str | Path) -> RunData:
     """Read one run's bag; raise :class:`BagError` (one line) when it cannot be read."""
+    import struct
+    import zlib
+
     from mcap.exceptions import McapError
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
@@ -155,7 +158,9 @@ def read_run(path: str | Path) -> RunData:
                             obs = decode(msg).obstacles
                             stamp = obs[0].stamp_ns if obs else _ns(msg.markers[0].header.stamp)
                             data.obstacles.setdefault(ns, []).append((stamp, obs))
-        except (McapError, OSError, ValueError, KeyError, EOFError) as exc:
+        except (McapError, OSError, ValueError, KeyError, EOFError, IndexError, struct.error,
+                zlib.error, AttributeError, TypeError, UnicodeDecodeError) as exc:
+            # a flipped byte surfaces from deep inside the CDR decoder as any of these
             raise BagError(f"{file}: cannot read bag: {exc.__class__.__name__}: {exc}") from None
     for suffix, attr, width in ((topics.GROUND_TRUTH_STATE, "truth", 5),
                                 (topics.ESTIMATE, "estimate", 5),
