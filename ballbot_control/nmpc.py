@@ -214,6 +214,33 @@ class Nmpc:
         self._w: np.ndarray | None = None
         self._w_t_ns = 0
         self.steps = 0
+        self.u_last = np.zeros(N_U)
+
+    def warm_up(self) -> None:
+        """One throw-away solve at upright rest (loads the compiled code and the QP plugin, so
+        the first real solve is not the slowest); forgets it and zeroes the counters."""
+        pr = self.problem
+        slots = self._relevant(np.zeros(N_X), (), 0).slots if self.n_slots else np.zeros(0)
+        p = pr.pack(np.zeros(N_X), np.zeros(N_Q), np.zeros((pr.n + 1, N_X)), slots)
+        try:
+            self.solver.solve(np.zeros(pr.nw), p, True)
+        except RuntimeError:
+            pass
+        self.reset()
+        self.steps = 0
+        self.fallback.count_shifted = self.fallback.count_lqr = 0
+        self.fallback.plan = None
+
+    def predict(self, x0: np.ndarray, d_hat: np.ndarray, delay: float) -> np.ndarray:
+        """The state ``delay`` [s] after ``x0`` under the last command (latency compensation).
+
+        One RK4 step of the nominal model with the last emitted torque held, plus the
+        disturbance estimate ``d_hat`` integrated as a constant acceleration.
+        """
+        x = np.asarray(self.model.rk4_step(x0, self.u_last, None, delay), dtype=float).ravel()
+        x[0:N_Q] += 0.5 * delay * delay * d_hat
+        x[N_Q:] += delay * d_hat
+        return x if np.all(np.isfinite(x)) else np.asarray(x0, dtype=float)
 
     # ---- warm start ---------------------------------------------------------------------
     def _initial_guess(self, x0: np.ndarray, t_ns: int) -> tuple[np.ndarray, bool]:
@@ -238,8 +265,13 @@ class Nmpc:
         self._w = None
 
     # ---- one control step ---------------------------------------------------------------
-    def step(self, estimate: StateEstimate, reference, obstacles=()) -> NmpcResult:
+    def step(self, estimate: StateEstimate, reference, obstacles=(), delay: float = 0.0
+             ) -> NmpcResult:
         """Solve for the torques at ``estimate.stamp_ns``.
+
+        With ``delay`` > 0 [s] (real time: the expected time from the estimate's stamp until the
+        torque acts on the plant) the estimate is first predicted forward by ``delay`` under the
+        last command (:meth:`predict`) and the problem is posed at ``stamp + delay``.
 
         Parameters
         ----------
@@ -260,6 +292,9 @@ class Nmpc:
             u = self.fallback.lqr(x0)
             self.fallback.count_lqr += 1
             return self._result(u, None, "non-finite estimate", False, 0, 0.0, None, "lqr")
+        if delay > 0.0:
+            x0 = self.predict(x0, d_hat, delay)
+            t_ns += int(round(delay * 1e9))
         times = t_ns * 1e-9 + pr.dt * np.arange(pr.n + 1)
         x_ref = np.asarray(reference.sample(times), dtype=float).reshape(pr.n + 1, N_X)
         rel = self._relevant(x0, obstacles, t_ns)
@@ -283,6 +318,12 @@ class Nmpc:
         u, kind = self.fallback.command(x0, t_ns)   # a failed solve keeps the old warm start
         return self._result(u, w if ok else None, status + (" (late)" if late else ""), False,
                             iters, solve_time, rel, kind)
+
+    def fallback_step(self, estimate: StateEstimate, status: str) -> NmpcResult:
+        """No solve (e.g. a stale real-time estimate): the shifted plan or the LQR, counted."""
+        x0 = np.asarray(estimate.x, dtype=float).reshape(N_X)
+        u, kind = self.fallback.command(x0, int(estimate.stamp_ns))
+        return self._result(u, None, status, False, 0, 0.0, None, kind)
 
     def _relevant(self, x0, obstacles, t_ns) -> cbf.Relevant:
         cfg = self.config
@@ -309,8 +350,9 @@ class Nmpc:
             h = cbf.barrier_values(states[:, 0:2], pr.dt * np.arange(pr.n + 1), slots[:, 0:2],
                                    slots[:, 2:4], slots[:, 4])
             min_h = float(np.min(h))
+        self.u_last = self.fallback.clip(u)
         return NmpcResult(
-            u=self.fallback.clip(u), states=states, inputs=inputs, status=status,
+            u=self.u_last, states=states, inputs=inputs, status=status,
             success=success, iterations=int(iters), solve_time=float(solve_time),
             slack_max=slack, min_h=min_h, active_obstacles=rel.count if rel else 0,
             fallback=kind, fallback_count=self.fallback.count,

@@ -36,6 +36,7 @@ import time
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Path
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
@@ -69,8 +70,11 @@ class NmpcNodeConfig:
     control_rate: float = 50.0
     mode: str = "lockstep"
     obstacle_timeout: float = 0.5
-    time_budget: float = 0.018
+    time_budget: float = 0.012
     diagnostics_period: float = 1.0
+    latency_compensation: bool = True
+    command_delay: float = 0.004
+    stale_after: float = 0.05
     frame_id: str = topics.ODOM_FRAME
 
     def __post_init__(self):
@@ -80,6 +84,10 @@ class NmpcNodeConfig:
         require(self.obstacle_timeout >= 0.0, "obstacle_timeout",
                 f"must be >= 0 s, got {self.obstacle_timeout}")
         require(self.time_budget > 0.0, "time_budget", f"must be > 0 s, got {self.time_budget}")
+        require(0.0 <= self.command_delay < 1.0, "command_delay",
+                f"must be in [0, 1) s, got {self.command_delay}")
+        require(self.stale_after > 0.0, "stale_after",
+                f"must be > 0 s, got {self.stale_after}")
         require(self.diagnostics_period > 0.0, "diagnostics_period",
                 f"must be > 0 s, got {self.diagnostics_period}")
 
@@ -117,7 +125,14 @@ class NmpcNode(Node):
         self.counts = {"commands": 0, "resent": 0, "dropped_estimates": 0, "off_grid": 0,
                        "dropped_obstacles": 0, "obstacle_timeouts": 0, "rejected_obstacles": 0}
         self._next_diag_ns: int | None = None
-        self._timer = self.create_timer(0.005, self._check_pending)
+        # wall clock: the lockstep obstacle wait times out even while sim time stands still,
+        # and no timer callback rides on every /clock message
+        self._timer = self.create_timer(0.02, self._check_pending,
+                                        clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self._age_min = math.inf        # realtime: smallest (wall - stamp) seen [s]
+        self._solve_ema = 0.004         # realtime: running solve time [s]
+        self.counts["stale_estimates"] = 0
+        self.controller.warm_up()
         cfg = self.controller.config
         self.get_logger().info(
             f"NMPC {cfg.solver}/{cfg.qp_solver}, horizon {cfg.horizon:g} s in {cfg.stages} x "
@@ -190,10 +205,34 @@ class NmpcNode(Node):
             self._solve(estimate, self.latest_obstacles[1])
 
     # ---- the control step -----------------------------------------------------------------
+    def _realtime_delay(self, stamp_ns: int) -> float | None:
+        """Real time: the expected delay [s] from ``stamp_ns`` until the torque acts, or None
+        when the estimate is stale (it waited behind a slow solve; a newer one is queued).
+
+        ``age = wall - stamp`` holds a constant clock offset plus the transport latency; its
+        running minimum is the best-case latency, ``age - min`` the extra lag of this estimate.
+        """
+        age = time.monotonic() - stamp_ns / NS
+        self._age_min = min(self._age_min, age)
+        lag = age - self._age_min
+        if lag > self.config.stale_after:
+            return None
+        if not self.config.latency_compensation:
+            return 0.0
+        return min(self.config.command_delay + lag + self._solve_ema, self.period_ns / NS)
+
     def _solve(self, estimate: StateEstimate, obstacles) -> None:
         self.pending = None
         reference = self.reference.current(estimate.stamp_ns, estimate.x[:5])
-        result = self.controller.step(estimate, reference, obstacles)
+        delay = 0.0
+        if self.config.mode == "realtime":
+            delay = self._realtime_delay(estimate.stamp_ns)
+        if delay is None:
+            self.counts["stale_estimates"] += 1
+            result = self.controller.fallback_step(estimate, "stale estimate (real time)")
+        else:
+            result = self.controller.step(estimate, reference, obstacles, delay=delay)
+            self._solve_ema += 0.1 * (result.solve_time - self._solve_ema)
         self.result = result
         cmd = torque_cmd_msg(estimate.stamp_ns, result.u)
         self.cmd_pub.publish(cmd)

@@ -120,7 +120,7 @@ class RtiSolver:
         elif cfg.qp_solver == "qpoases":
             qp_opts.update({"printLevel": "none", "sparse": True})
         elif cfg.qp_solver == "piqp":
-            qp_opts["piqp"] = {"verbose": False}
+            qp_opts["piqp"] = {"verbose": False, "max_iter": 100}
         self.qp = casadi.conic("nmpc_qp", cfg.qp_solver,
                                {"h": self.h.sparsity(), "a": self.a_sparsity}, qp_opts)
         self.iterations = cfg.sqp_iterations

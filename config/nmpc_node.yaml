@@ -5,8 +5,13 @@ nmpc_node:
     control_rate: 50.0          # Hz of sim time; answers estimates stamped on this grid
     mode: lockstep              # lockstep: wait for the obstacles of t_k | realtime: no waiting
     obstacle_timeout: 0.5       # wall s to wait (lockstep) for the obstacle message of t_k
-    time_budget: 0.018          # wall s; a later solve uses the fallback (realtime mode only)
+    time_budget: 0.012          # wall s; a later solve uses the fallback (realtime mode only):
+                                # 20 ms period - command_delay - margin for the transport
     diagnostics_period: 1.0     # s of sim time between /diagnostics messages
+    latency_compensation: true  # realtime: predict the estimate forward by the expected delay
+    command_delay: 0.004        # wall s, best-case estimate->plant transport (realtime)
+    stale_after: 0.05           # wall s of extra lag after which an estimate is answered by the
+                                # fallback without a solve (realtime: catch up after a slow step)
     frame_id: odom              # frame of the predicted path
     nmpc:
       horizon: 0.5              # s, Table 1's prediction horizon T
