@@ -66,6 +66,7 @@ class ObstaclesNodeConfig:
     tracked_timeout: float = 1.0
     tracked_id_offset: int = 1000
     tracked_twist_in_child_frame: bool = False
+    tracked_velocity_scale: float = 1.0
     diagnostics_period: float = 1.0
     use_sim_time: bool = True
 
@@ -105,7 +106,8 @@ class ObstaclesNodeConfig:
             use_estimator=self.use_estimator,
             estimator=EstimatorConfig(self.estimator_window, self.estimator_max_samples,
                                       self.estimator_sigma),
-            tracked_timeout=self.tracked_timeout, tracked_id_offset=self.tracked_id_offset)
+            tracked_timeout=self.tracked_timeout, tracked_id_offset=self.tracked_id_offset,
+            tracked_velocity_scale=self.tracked_velocity_scale)
 
 
 

@@ -36,6 +36,12 @@ class WorldConfig:
         A tracked robot whose latest odometry is older than this is dropped [s], > 0.
     tracked_id_offset : int
         Id of the first tracked robot, >= 0.
+    tracked_velocity_scale : float
+        Factor in [0, 1] on the broadcast velocity of tracked robots (positions are still
+        extrapolated with the full odometry velocity to the broadcast instant). 1: a robot is a
+        constant-velocity obstacle. 0: a static obstacle at its latest position, re-sent every
+        step; for mutually avoiding robots this avoids the feedback in which each one predicts
+        the other's evasive velocity and swerves harder in turn.
     """
 
     position_noise_std: float = 0.0
@@ -44,6 +50,7 @@ class WorldConfig:
     estimator: EstimatorConfig = EstimatorConfig()
     tracked_timeout: float = 1.0
     tracked_id_offset: int = 1000
+    tracked_velocity_scale: float = 1.0
 
     def __post_init__(self):
         require(self.position_noise_std >= 0.0, "position_noise_std",
@@ -53,6 +60,8 @@ class WorldConfig:
                 f"must be > 0 s, got {self.tracked_timeout}")
         require(self.tracked_id_offset >= 0, "tracked_id_offset",
                 f"must be >= 0, got {self.tracked_id_offset}")
+        require(0.0 <= self.tracked_velocity_scale <= 1.0, "tracked_velocity_scale",
+                f"must be in [0, 1], got {self.tracked_velocity_scale}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -182,11 +191,11 @@ class ObstacleWorld:
             fit = track.estimator.estimate(t_ref=t) if cfg.use_estimator else None
             if fit is not None:
                 t_pos.append(fit.position[0])
-                t_vel.append(fit.velocity[0])
+                t_vel.append(fit.velocity[0] * cfg.tracked_velocity_scale)
             else:
                 warming += int(cfg.use_estimator)
                 t_pos.append(track.position + track.velocity * ((t_ns - track.stamp_ns) * 1e-9))
-                t_vel.append(track.velocity)
+                t_vel.append(track.velocity * cfg.tracked_velocity_scale)
             t_rad.append(self.tracked_radii[j])
             ids.append(cfg.tracked_id_offset + j)
         if t_pos:

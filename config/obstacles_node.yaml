@@ -19,4 +19,5 @@ obstacles_node:
     tracked_timeout: 1.0          # s of sim time without odometry before a tracked robot is dropped
     tracked_id_offset: 1000       # marker id of the first tracked robot
     tracked_twist_in_child_frame: false   # true for robots whose twist is in child_frame_id (REP 105)
+    tracked_velocity_scale: 1.0   # [0, 1] on tracked robots' broadcast velocity; 0 = static at the latest pose (the orchestrator sets 0 for robots that avoid each other)
     diagnostics_period: 1.0       # s of sim time between /diagnostics messages
