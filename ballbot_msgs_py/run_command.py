@@ -44,6 +44,8 @@ MODULES = {"sim_node": "ballbot_sim.sim_node", "eso_node": "ballbot_control.eso_
 NMPC_DIAGNOSTICS_PERIOD = 0.02
 #: Nodes that read the plant model (config/model.yaml); the obstacle node does not.
 MODEL_NODES = ("sim_node", "eso_node", "nmpc_node")
+#: Velocity factor on the other robots as obstacles (obstacles_node tracked_velocity_scale).
+TRACKED_VELOCITY_SCALE = 0.5
 DISCOVERY_RANGES = ("LOCALHOST", "SUBNET", "SYSTEM_DEFAULT", "OFF")
 READY_TIMEOUT_S = 60.0
 
@@ -118,12 +120,21 @@ def node_argv(node: str, namespace: str, options: RunOptions, scenario_path: str
         if others:
             odoms = [f"/{o.namespace.strip('/')}/{topics.ODOM}" for o in others]
             overrides += [f"tracked_odometry_topics:={json.dumps(odoms)}",
-                          f"tracked_radii:={json.dumps([float(o.radius) for o in others])}"]
+                          f"tracked_radii:={json.dumps([float(o.radius) for o in others])}",
+                          # The other robot avoids this one too: predicting its full (evasive)
+                          # velocity made both swerve ever harder (seen: 0.05 m apart, 2 m/s
+                          # swerves); each robot takes half of the responsibility instead.
+                          f"tracked_velocity_scale:={TRACKED_VELOCITY_SCALE!r}"]
     elif node == "nmpc_node":
         spec = next((s for s in scenario.robot_specs if s.namespace == namespace), None)
         overrides += [f"mode:={mode}", f"diagnostics_period:={NMPC_DIAGNOSTICS_PERIOD!r}"]
         if spec is not None:
+            # The CBF keeps radius + this from each obstacle: the static ones and, in a
+            # multi-robot run, the other robots (tracked with their own radius), so the sum.
             overrides.append(f"nmpc.robot_radius:={float(spec.radius)!r}")
+        if namespace:
+            # A namespaced robot listens to its own goal (/robot1/goal_pose), not the global one.
+            overrides.append("reference.goal_topic:=goal_pose")
         if options.no_cbf:
             overrides.append("nmpc.use_cbf:=false")
         if options.no_disturbance_compensation:
@@ -395,5 +406,13 @@ def format_table(summary: dict) -> str:
         ("fallbacks / deadline misses", f"{_fmt(summary['solver_fallbacks'])} / "
                                         f"{_fmt(summary['deadline_misses'])}"),
     ]
+    extra = [(f"{name} clearance / final error", f"{_fmt(robot['min_clearance_m'], ' m')} / "
+                                                   f"{_fmt(robot['final_error_m'], ' m')}")
+             for name, robot in (summary.get("robots") or {}).items()]
+    extra += [(f"{' / '.join(pair['robots'])} distance",
+               f"min {_fmt(pair['min_distance_m'], ' m')} at {_fmt(pair['at_s'], ' s')}"
+               f" (sum of radii {_fmt(pair['sum_of_radii_m'], ' m')})")
+              for pair in summary.get("robot_pairs") or ()]
+    rows[5:5] = extra
     width = max(len(k) for k, _ in rows)
     return "\n".join(f"  {k:<{width}}  {v}" for k, v in rows)

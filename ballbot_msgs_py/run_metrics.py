@@ -303,7 +303,40 @@ def build_summary(scenario, truth: Mapping[str, tuple], estimate: Mapping[str, t
     summary.update(diagnostic_figures(diagnostics))
     if len(specs) > 1:
         summary["robots"] = per_robot
+        summary["robot_pairs"] = robot_pairs(specs, truth)
+        gaps = [p["min_distance_m"] for p in summary["robot_pairs"]
+                if p["min_distance_m"] is not None]
+        summary["min_robot_distance_m"] = min(gaps) if gaps else None
     return summary
+
+
+def robot_pairs(specs, truth: Mapping[str, tuple]) -> list[dict]:
+    """Per pair of robots: the minimum centre distance from ground truth vs the sum of radii.
+
+    Returns
+    -------
+    list of ``{"robots": [ns_a, ns_b], "min_distance_m", "at_s", "sum_of_radii_m"}``; distances
+    [m] over the stamps both robots share (None when they share none), ``at_s`` its sim time.
+    """
+    out = []
+    for i, a in enumerate(specs):
+        for b in specs[i + 1:]:
+            entry = {"robots": [a.namespace, b.namespace], "min_distance_m": None, "at_s": None,
+                     "sum_of_radii_m": float(a.radius + b.radius)}
+            if a.namespace in truth and b.namespace in truth:
+                s_a, q_a, _ = truth[a.namespace]
+                s_b, q_b, _ = truth[b.namespace]
+                common, ia, ib = np.intersect1d(np.asarray(s_a, dtype=np.int64),
+                                                np.asarray(s_b, dtype=np.int64),
+                                                return_indices=True)
+                if common.size:
+                    gap = np.linalg.norm(np.asarray(q_a)[ia, :2] - np.asarray(q_b)[ib, :2],
+                                         axis=1)
+                    k = int(np.argmin(gap))
+                    entry["min_distance_m"] = _finite_or_none(gap[k])
+                    entry["at_s"] = float(common[k]) * 1e-9
+            out.append(entry)
+    return out
 
 
 def worst_eso(per_robot: Mapping[str, dict], key: str) -> float | None:

@@ -253,7 +253,26 @@ def test_external_planner_closed_loop(ros_node, tmp_path):
         [sys.executable, str(REPO / "examples" / "external_planner.py"), "--tolerance", "0.1",
          "--timeout", "150"], cwd=REPO, env=dict(os.environ, PYTHONUNBUFFERED="1"),
         stdout=planner_log, stderr=subprocess.STDOUT, start_new_session=True)
+    # While the planner's L-path is active, malformed references reach the real controller:
+    # each is refused (rate-limited warning) and the robot keeps following the L (checked below).
+    bad_plan = node.create_publisher(Path, "/ballbot/plan", LATCHED)
+    bad_goal = node.create_publisher(PoseStamped, "/goal_pose", 10)
+    bad = [make_path("base_link", [0], [[0, 0]]), make_path("odom", [], []),
+           make_path("odom", [2_000_000_000, 1_000_000_000], [[0, 0], [1, 1]]),
+           make_path("odom", [0, 0], [[0, 0], [math.nan, 1]])]
+
+    def sim_time():
+        rows = truth.rows[""]
+        return rows[-1][0] if rows else 0.0
+    injected = 0
     try:
+        assert spin_until(executor, lambda: sim_time() > 2.0 or planner.poll() is not None
+                          or orch.poll() is not None, 300.0)
+        for msg in bad * 3:
+            bad_plan.publish(msg)
+            injected += 1
+            executor.spin_once(timeout_sec=0.01)
+        bad_goal.publish(make_goal("odom", math.nan, 0.0))
         assert spin_until(executor, lambda: planner.poll() is not None or orch.poll() is not None,
                           600.0)
         spin_until(executor, lambda: False, 1.0)
@@ -282,6 +301,12 @@ def test_external_planner_closed_loop(ros_node, tmp_path):
     assert np.ptp(rest[:, 1]) < 0.03 and np.ptp(rest[:, 2]) < 0.03
     # CBF safety throughout
     assert clearance(track, scenario, scenario.robot_radius) >= 0.0
+    # the malformed references were refused, with rate-limited warnings (warning_period 1 s wall)
+    nmpc_log = (tmp_path / "out" / "logs" / "nmpc_node.log").read_text()
+    refused = nmpc_log.count("refused path")
+    assert injected == 12 and 1 <= refused <= 3, nmpc_log
+    assert "refused goal" in nmpc_log, nmpc_log
+    assert "reference path -> goal" in nmpc_log and "reference goal -> cmd_vel" in nmpc_log
 
 
 @pytest.mark.slow
