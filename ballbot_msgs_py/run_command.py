@@ -113,6 +113,9 @@ def node_argv(node: str, namespace: str, options: RunOptions, scenario_path: str
     mode = "realtime" if options.realtime else "lockstep"
     if node == "sim_node":
         overrides += sim_overrides(scenario, duration, mode)
+        # the monitor (and the recorder) must be matched before t = 0, or a bag or the
+        # summary would start a few instants late, depending on the machine's load
+        overrides.append(f"min_ground_truth_subscribers:={2 if options.bag else 1}")
     elif node == "eso_node":
         overrides.append(f"mode:={mode}")
     elif node == "obstacles_node":

@@ -75,6 +75,7 @@ class SimConfig:
     duration: float = 0.0
     resend_timeout: float = 0.5
     start_timeout: float = 0.0
+    min_ground_truth_subscribers: int = 0
     compile: bool = True
     model: ModelParams = field(default_factory=ModelParams)
 
@@ -113,6 +114,8 @@ class SimConfig:
                 f"{self.duration!r} s is not a whole number of control periods")
         require(self.resend_timeout > 0, "resend_timeout",
                 f"must be > 0 wall seconds, got {self.resend_timeout!r}")
+        require(self.min_ground_truth_subscribers >= 0, "min_ground_truth_subscribers",
+                f"must be >= 0, got {self.min_ground_truth_subscribers!r}")
         require(self.start_timeout >= 0, "start_timeout",
                 f"must be >= 0 wall seconds (0 = wait forever), got {self.start_timeout!r}")
 

@@ -111,8 +111,10 @@ class SimNode(Node):
 
     # ---- start --------------------------------------------------------------------------------
     def _peers_ready(self) -> bool:
+        need = self.config.min_ground_truth_subscribers  # e.g. the recorder and the monitor
         return all(p.get_subscription_count() > 0 for p in self._meas_pubs) and all(
-            self.count_publishers(t) > 0 for t in self._cmd_topics)
+            self.count_publishers(t) > 0 for t in self._cmd_topics) and all(
+            p.get_subscription_count() >= need for p in self._gt_state_pubs)
 
     def _try_start(self) -> None:
         if self._running or self._done:

@@ -16,5 +16,6 @@ sim_node:
     robot_namespaces: [""]    # one plant per namespace; [""] = the node's own namespace
     duration: 0.0             # end of the run [s]; 0 = run until stopped
     resend_timeout: 0.5       # lockstep: re-send the measurement after this long [wall s]
+    min_ground_truth_subscribers: 0   # wait for this many matched ground_truth/state subscribers (orchestrator: monitor + recorder), so no run loses its first instants
     start_timeout: 0.0        # give up if no peers after this long [wall s]; 0 = wait forever
     compile: true             # compile the RK4 integrator to C (cached in .casadi_cache/)
