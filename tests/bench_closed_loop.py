@@ -1,0 +1,112 @@
+"""Closed-loop figures over ROS: lockstep real-time factor of paper_moving, and in --realtime the
+deadline misses and the command latency (measurement stamp -> command receipt, wall clock).
+
+The latency is measured by an independent subscriber in this process: for every control instant
+t_k it notes the wall time at which the measurement stamped t_k and the command stamped t_k
+arrive; the difference is what the ESO + controller chain costs.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from tests.ros_harness import REPO
+
+SCENARIO = REPO / "config" / "scenarios" / "paper_moving.yaml"
+
+
+def _orchestrate(args: list[str], out: Path) -> dict:
+    cmd = [sys.executable, str(REPO / "orchestrate.py"), "run", str(SCENARIO), "--out", str(out),
+           "--quiet", *args]
+    proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True)
+    summary_path = out / "summary.json"
+    if proc.returncode != 0 or not summary_path.exists():
+        raise RuntimeError(f"orchestrate run failed ({proc.returncode}): {proc.stderr.strip()[-400:]}")
+    return json.loads(summary_path.read_text())
+
+
+def _latency_listener(stop: threading.Event, samples: list[float]) -> None:
+    import rclpy
+    from sensor_msgs.msg import JointState
+
+    from ballbot_msgs_py import qos, topics
+    from ballbot_msgs_py.node_runtime import _make_executor
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node("bench_latency", context=context)
+    measured: dict[int, float] = {}
+
+    def stamp_ns(msg) -> int:
+        return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+
+    def on_measurement(msg):
+        measured.setdefault(stamp_ns(msg), time.perf_counter())
+
+    def on_command(msg):
+        sent = measured.pop(stamp_ns(msg), None)
+        if sent is not None:
+            samples.append((time.perf_counter() - sent) * 1e3)
+
+    node.create_subscription(JointState, topics.MEASUREMENT, on_measurement, qos.STREAM)
+    node.create_subscription(JointState, topics.WHEEL_TORQUE_CMD, on_command, qos.STREAM)
+    executor = _make_executor()
+    executor.add_node(node)
+    try:
+        while not stop.is_set():
+            executor.spin_once(timeout_sec=0.05)
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+
+
+def run(quick: bool = False) -> dict:
+    out = Path(tempfile.mkdtemp(prefix="bench_closed_loop_"))
+    duration = ["--duration", "5"] if quick else []
+    lockstep = _orchestrate(duration, out / "lockstep")
+    samples: list[float] = []
+    stop = threading.Event()
+    listener = threading.Thread(target=_latency_listener, args=(stop, samples), daemon=True)
+    listener.start()
+    time.sleep(1.0)
+    try:
+        realtime = _orchestrate(["--realtime", *duration], out / "realtime")
+    finally:
+        stop.set()
+        listener.join(5)
+    lat = np.array(samples) if samples else np.array([np.nan])
+    figures = {
+        "lockstep_real_time_factor": round(lockstep["real_time_factor"], 2),
+        "lockstep_sim_s": round(lockstep["sim_time_s"], 2),
+        "lockstep_wall_s": round(lockstep["wall_time_s"], 2),
+        "lockstep_collision": lockstep["collision"],
+        "lockstep_final_error_m": round(lockstep["final_error_m"], 4),
+        "realtime_deadline_misses": realtime["deadline_misses"],
+        "realtime_solver_fallbacks": realtime["solver_fallbacks"],
+        "realtime_collision": realtime["collision"],
+        "realtime_final_error_m": round(realtime["final_error_m"], 4),
+        "command_latency_samples": int(len(samples)),
+        "command_latency_median_ms": round(float(np.median(lat)), 2),
+        "command_latency_p95_ms": round(float(np.percentile(lat, 95)), 2),
+        "command_latency_max_ms": round(float(np.max(lat)), 2),
+        "nmpc_solve_ms_realtime": realtime["nmpc_solve_ms"],
+    }
+    print("| figure | value |\n|---|---|")
+    for key, value in figures.items():
+        print(f"| {key} | {value} |")
+    return figures
+
+
+if __name__ == "__main__":
+    from tests.ros_harness import isolate_environment
+    isolate_environment()
+    run(quick="--quick" in sys.argv)
