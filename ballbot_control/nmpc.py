@@ -320,10 +320,14 @@ class Nmpc:
                             iters, solve_time, rel, kind)
 
     def fallback_step(self, estimate: StateEstimate, status: str) -> NmpcResult:
-        """No solve (e.g. a stale real-time estimate): the shifted plan or the LQR, counted."""
+        """No solve (e.g. a stale real-time estimate): the LQR on the estimate, counted.
+
+        The LQR, not the shifted plan: the plan is open loop, and a run of stale estimates
+        under load would otherwise replay it for up to a whole horizon.
+        """
         x0 = np.asarray(estimate.x, dtype=float).reshape(N_X)
-        u, kind = self.fallback.command(x0, int(estimate.stamp_ns))
-        return self._result(u, None, status, False, 0, 0.0, None, kind)
+        self.fallback.count_lqr += 1
+        return self._result(self.fallback.lqr(x0), None, status, False, 0, 0.0, None, "lqr")
 
     def _relevant(self, x0, obstacles, t_ns) -> cbf.Relevant:
         cfg = self.config

@@ -209,11 +209,14 @@ class NmpcNode(Node):
         """Real time: the expected delay [s] from ``stamp_ns`` until the torque acts, or None
         when the estimate is stale (it waited behind a slow solve; a newer one is queued).
 
-        ``age = wall - stamp`` holds a constant clock offset plus the transport latency; its
-        running minimum is the best-case latency, ``age - min`` the extra lag of this estimate.
+        ``age = wall - stamp`` holds a clock offset plus the transport latency; its running
+        floor is the best-case latency, ``age - floor`` the extra lag of this estimate. The
+        floor creeps up by 2 ms per control step, so a sim that runs persistently behind the
+        wall clock (a loaded machine) is absorbed within a few steps; only a sudden backlog
+        counts as stale.
         """
         age = time.monotonic() - stamp_ns / NS
-        self._age_min = min(self._age_min, age)
+        self._age_min = min(self._age_min + 0.002, age)
         lag = age - self._age_min
         if lag > self.config.stale_after:
             return None

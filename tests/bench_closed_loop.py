@@ -28,9 +28,12 @@ def _orchestrate(args: list[str], out: Path) -> dict:
            "--quiet", *args]
     proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True)
     summary_path = out / "summary.json"
-    if proc.returncode != 0 or not summary_path.exists():
+    if not summary_path.exists():
         raise RuntimeError(f"orchestrate run failed ({proc.returncode}): {proc.stderr.strip()[-400:]}")
-    return json.loads(summary_path.read_text())
+    summary = json.loads(summary_path.read_text())   # a failed run still has a summary: report it
+    if proc.returncode != 0:
+        summary.setdefault("error", proc.stderr.strip().splitlines()[-1:] or [""])
+    return summary
 
 
 def _latency_listener(stop: threading.Event, samples: list[float]) -> None:
@@ -38,7 +41,7 @@ def _latency_listener(stop: threading.Event, samples: list[float]) -> None:
     from sensor_msgs.msg import JointState
 
     from ballbot_msgs_py import qos, topics
-    from ballbot_msgs_py.node_runtime import _make_executor
+    from rclpy.executors import SingleThreadedExecutor
 
     context = rclpy.Context()
     rclpy.init(context=context)
@@ -58,7 +61,7 @@ def _latency_listener(stop: threading.Event, samples: list[float]) -> None:
 
     node.create_subscription(JointState, topics.MEASUREMENT, on_measurement, qos.STREAM)
     node.create_subscription(JointState, topics.WHEEL_TORQUE_CMD, on_command, qos.STREAM)
-    executor = _make_executor()
+    executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
     try:
         while not stop.is_set():
@@ -84,21 +87,29 @@ def run(quick: bool = False) -> dict:
         stop.set()
         listener.join(5)
     lat = np.array(samples) if samples else np.array([np.nan])
+    def rnd(value, digits):
+        return None if value is None else round(value, digits)
+
     figures = {
-        "lockstep_real_time_factor": round(lockstep["real_time_factor"], 2),
-        "lockstep_sim_s": round(lockstep["sim_time_s"], 2),
-        "lockstep_wall_s": round(lockstep["wall_time_s"], 2),
-        "lockstep_collision": lockstep["collision"],
-        "lockstep_final_error_m": round(lockstep["final_error_m"], 4),
-        "realtime_deadline_misses": realtime["deadline_misses"],
-        "realtime_solver_fallbacks": realtime["solver_fallbacks"],
-        "realtime_collision": realtime["collision"],
-        "realtime_final_error_m": round(realtime["final_error_m"], 4),
+        "lockstep_status": lockstep.get("status"),
+        "lockstep_real_time_factor": rnd(lockstep.get("real_time_factor"), 2),
+        "lockstep_sim_s": rnd(lockstep.get("sim_time_s"), 2),
+        "lockstep_wall_s": rnd(lockstep.get("wall_time_s"), 2),
+        "lockstep_collision": lockstep.get("collision"),
+        "lockstep_final_error_m": rnd(lockstep.get("final_error_m"), 4),
+        "realtime_status": realtime.get("status"),
+        "realtime_sim_s": rnd(realtime.get("sim_time_s"), 2),
+        "realtime_deadline_misses": realtime.get("deadline_misses"),
+        "realtime_solver_fallbacks": realtime.get("solver_fallbacks"),
+        "realtime_collision": realtime.get("collision"),
+        "realtime_max_tilt_deg": rnd(realtime.get("max_tilt_deg"), 1),
+        "realtime_final_error_m": rnd(realtime.get("final_error_m"), 4),
         "command_latency_samples": int(len(samples)),
         "command_latency_median_ms": round(float(np.median(lat)), 2),
         "command_latency_p95_ms": round(float(np.percentile(lat, 95)), 2),
         "command_latency_max_ms": round(float(np.max(lat)), 2),
-        "nmpc_solve_ms_realtime": realtime["nmpc_solve_ms"],
+        "nmpc_solve_ms_lockstep": lockstep.get("nmpc_solve_ms"),
+        "nmpc_solve_ms_realtime": realtime.get("nmpc_solve_ms"),
     }
     print("| figure | value |\n|---|---|")
     for key, value in figures.items():
