@@ -94,7 +94,7 @@ def run(quick: bool = False) -> dict:
         print(f"| {horizon:g} | {count} | {name} | {f['median_ms']:.2f} | {f['p95_ms']:.2f} | "
               f"{f['max_ms']:.2f} | {f['steps']} | {ratio} | {f['min_clearance_m']:.4f} | "
               f"{f['tracking_cost']:.4f} | {f['fallbacks']} |")
-    print(f"\nIPOPT (exact Hessian, seconds per solve) runs only {ipopt_steps} steps after the "
+    print(f"\nIPOPT (exact Hessian, seconds per solve) is timed over {ipopt_steps - 1} steps after the "
           f"untimed cold one; its clearance and tracking cost cover those "
           f"{ipopt_steps * 0.02:g} s only. Others: {steps - 1} timed steps. IPOPT/x = IPOPT "
           "median / this median on the same scene; min clearance = min over the closed loop of "
