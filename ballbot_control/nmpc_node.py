@@ -43,6 +43,7 @@ from sensor_msgs.msg import JointState
 from visualization_msgs.msg import MarkerArray
 
 from ballbot_control.nmpc import Nmpc, NmpcConfig, StateEstimate
+from ballbot_control.reference import TimedPath
 from ballbot_control.reference_inputs import ReferenceInputs, ReferenceInputsConfig
 from ballbot_msgs_py import obstacle_markers, topics
 from ballbot_msgs_py.config import require
@@ -75,6 +76,9 @@ class NmpcNodeConfig:
     latency_compensation: bool = True
     command_delay: float = 0.004
     stale_after: float = 0.05
+    estimate_timeout: float = 0.1
+    obstacle_loss_timeout: float = 0.1
+    max_future: float = 1.0
     frame_id: str = topics.ODOM_FRAME
 
     def __post_init__(self):
@@ -88,6 +92,11 @@ class NmpcNodeConfig:
                 f"must be in [0, 1) s, got {self.command_delay}")
         require(self.stale_after > 0.0, "stale_after",
                 f"must be > 0 s, got {self.stale_after}")
+        require(self.estimate_timeout > 0.0, "estimate_timeout",
+                f"must be > 0 s, got {self.estimate_timeout}")
+        require(self.obstacle_loss_timeout > 0.0, "obstacle_loss_timeout",
+                f"must be > 0 s, got {self.obstacle_loss_timeout}")
+        require(self.max_future > 0.0, "max_future", f"must be > 0 s, got {self.max_future}")
         require(self.diagnostics_period > 0.0, "diagnostics_period",
                 f"must be > 0 s, got {self.diagnostics_period}")
 
@@ -99,6 +108,26 @@ class NmpcNodeConfig:
         """The core's config with this node's control period and mode-dependent budget."""
         budget = self.time_budget if self.mode == "realtime" else None
         return self.nmpc.replace(control_period=self.period_ns / NS, time_budget=budget)
+
+
+BRAKE_DECELERATION = 0.5  # m/s^2 of the brake-and-hold reference
+
+
+def braking_reference(estimate: StateEstimate, deceleration: float) -> TimedPath:
+    """Decelerate along the current velocity at ``deceleration`` [m/s^2], then hold.
+
+    Sampled at 0.1 s, so the reference's velocity falls linearly to zero (no jump back to a
+    point already passed).
+    """
+    p, v = estimate.x[0:2], estimate.x[5:7]
+    speed = float(np.hypot(*v))
+    t0 = estimate.stamp_ns / NS
+    if speed < 1e-3:
+        return TimedPath([t0], p[None, :], float(estimate.x[4]))
+    t_stop = speed / deceleration
+    ts = np.linspace(0.0, t_stop, max(2, int(np.ceil(t_stop / 0.1)) + 1))
+    pts = p[None, :] + np.outer(ts - 0.5 * deceleration * ts ** 2 / speed, v)
+    return TimedPath(t0 + ts, pts, float(estimate.x[4]))
 
 
 class NmpcNode(Node):
@@ -132,6 +161,17 @@ class NmpcNode(Node):
         self._age_min = math.inf        # realtime: smallest (wall - stamp) seen [s]
         self._solve_ema = 0.004         # realtime: running solve time [s]
         self.counts["stale_estimates"] = 0
+        self.counts["future_estimates"] = 0
+        self.counts["future_obstacles"] = 0
+        self.counts["slack_steps"] = 0
+        # obstacle loss: since when (sim ns) the controller brakes and holds, and where
+        self._obstacles_seen = False
+        self._lost_since: int | None = None
+        self._hold = None
+        self._fallback_kind = "none"
+        self._fallback_reason = ""
+        self._fallback_since: int | None = None
+        self._slack_period_max = 0.0
         self.controller.warm_up()
         cfg = self.controller.config
         self.get_logger().info(
@@ -141,6 +181,12 @@ class NmpcNode(Node):
 
     def _warn(self, text: str) -> None:
         self.get_logger().warning(text, throttle_duration_sec=1.0)
+
+    def _too_far_ahead(self, stamp_ns: int) -> bool:
+        """A stamp more than ``max_future`` s past both /clock and the newest accepted estimate
+        (one such message must not make every real one look out of order)."""
+        newest = max(self.get_clock().now().nanoseconds, self.last[0] if self.last else -1)
+        return newest >= 0 and stamp_ns > newest + int(self.config.max_future * NS)
 
     # ---- inputs ---------------------------------------------------------------------------
     def _on_obstacles(self, msg: MarkerArray) -> None:
@@ -158,6 +204,15 @@ class NmpcNode(Node):
         if stamp is None:   # empty (or mixed) set: the markers' header stamp, if any
             stamp = (msg.markers[0].header.stamp.sec * NS + msg.markers[0].header.stamp.nanosec
                      if msg.markers else self.latest_obstacles[0])
+        if self._too_far_ahead(stamp):
+            self.counts["future_obstacles"] += 1
+            self._warn(f"dropped obstacle message stamped {stamp} ns: more than "
+                       f"{self.config.max_future:g} s in the future")
+            return
+        self._obstacles_seen = True
+        if self._lost_since is not None:
+            self.get_logger().info(f"obstacles back at {stamp} ns: leaving brake_and_hold")
+            self._lost_since, self._hold = None, None
         if stamp >= self.latest_obstacles[0]:
             self.latest_obstacles = (stamp, decoded.obstacles)
         self.obstacles[stamp] = decoded.obstacles
@@ -182,6 +237,11 @@ class NmpcNode(Node):
             return
         if self.pending is not None and stamp == self.pending[0].stamp_ns:
             return                                      # still waiting for its obstacles
+        if self._too_far_ahead(stamp):
+            self.counts["future_estimates"] += 1
+            self._warn(f"dropped estimate stamped {stamp} ns: more than "
+                       f"{self.config.max_future:g} s in the future")
+            return
         if self.last is not None and stamp < self.last[0]:
             self.counts["dropped_estimates"] += 1
             self._warn(f"dropped out-of-order estimate at {stamp} ns (last {self.last[0]} ns)")
@@ -189,8 +249,11 @@ class NmpcNode(Node):
         x = np.concatenate([q, qd])
         d_hat = q3 - self.model.known_acceleration(x)
         estimate = StateEstimate(stamp, x, d_hat)
+        if self.config.mode == "realtime" and self._obstacles_seen and self._lost_since is None \
+                and stamp - self.latest_obstacles[0] > int(self.config.obstacle_loss_timeout * NS):
+            self._obstacles_lost(stamp)
         if self.config.mode == "lockstep" and stamp not in self.obstacles \
-                and self.count_publishers(topics.OBSTACLES) > 0:
+                and self._lost_since is None and self.count_publishers(topics.OBSTACLES) > 0:
             self.pending = (estimate, time.monotonic() + self.config.obstacle_timeout)
             return
         self._solve(estimate, self.obstacles.get(stamp, self.latest_obstacles[1]))
@@ -202,7 +265,17 @@ class NmpcNode(Node):
             self._warn(f"no obstacle message stamped {estimate.stamp_ns} ns within "
                        f"{self.config.obstacle_timeout:g} s; using the latest "
                        f"({self.latest_obstacles[0]} ns)")
+            if self._obstacles_seen:
+                self._obstacles_lost(estimate.stamp_ns)
             self._solve(estimate, self.latest_obstacles[1])
+
+    def _obstacles_lost(self, stamp_ns: int) -> None:
+        """No obstacle picture any more: brake and hold where we are, keeping the last obstacles
+        (predicted at constant velocity) in the problem, until a new obstacle message comes."""
+        self._lost_since = stamp_ns
+        self.get_logger().warning(
+            f"obstacle messages lost at {stamp_ns} ns (last {self.latest_obstacles[0]} ns): "
+            "brake_and_hold with the last obstacles")
 
     # ---- the control step -----------------------------------------------------------------
     def _realtime_delay(self, stamp_ns: int) -> float | None:
@@ -227,16 +300,40 @@ class NmpcNode(Node):
     def _solve(self, estimate: StateEstimate, obstacles) -> None:
         self.pending = None
         reference = self.reference.current(estimate.stamp_ns, estimate.x[:5])
+        if self._lost_since is not None:
+            if self._hold is None:
+                self._hold = braking_reference(estimate, BRAKE_DECELERATION)
+            reference = self._hold
         delay = 0.0
+        stale_reason = ""
         if self.config.mode == "realtime":
-            delay = self._realtime_delay(estimate.stamp_ns)
-        if delay is None:
+            behind = self.get_clock().now().nanoseconds - estimate.stamp_ns
+            if behind > int(self.config.estimate_timeout * NS):
+                stale_reason = f"stale estimate: {behind / 1e6:.0f} ms behind /clock"
+            else:
+                delay = self._realtime_delay(estimate.stamp_ns)
+                if delay is None:
+                    stale_reason = "stale estimate: behind its latency floor (real time)"
+        if stale_reason:
             self.counts["stale_estimates"] += 1
-            result = self.controller.fallback_step(estimate, "stale estimate (real time)")
+            result = self.controller.fallback_step(estimate, stale_reason)
         else:
             result = self.controller.step(estimate, reference, obstacles, delay=delay)
             self._solve_ema += 0.1 * (result.solve_time - self._solve_ema)
         self.result = result
+        kind = "brake_and_hold" if self._lost_since is not None else result.fallback
+        if kind != "none":
+            if self._fallback_since is None or kind != self._fallback_kind:
+                self._fallback_since = (estimate.stamp_ns if self._lost_since is None
+                                        else self._lost_since)
+            self._fallback_reason = (f"obstacle messages lost at {self._lost_since} ns"
+                                     if kind == "brake_and_hold" else result.status)
+        else:
+            self._fallback_since = None
+        self._fallback_kind = kind
+        if math.isfinite(result.slack_max) and result.slack_max > 1e-6:
+            self.counts["slack_steps"] += 1
+            self._slack_period_max = max(self._slack_period_max, result.slack_max)
         cmd = torque_cmd_msg(estimate.stamp_ns, result.u)
         self.cmd_pub.publish(cmd)
         self.last = (estimate.stamp_ns, cmd)
@@ -260,15 +357,22 @@ class NmpcNode(Node):
         r = self.result
         values = dict(self.counts)
         values.update({"solve_time": r.solve_time, "status": r.status, "success": r.success,
-                       "iterations": r.iterations, "slack_max": r.slack_max, "min_h": r.min_h,
-                       "active_obstacles": r.active_obstacles, "fallback": r.fallback,
+                       "iterations": r.iterations, "min_h": r.min_h,
+                       # the largest slack since the last diagnostics, so none is missed
+                       "slack_max": max(self._slack_period_max,
+                                        r.slack_max if math.isfinite(r.slack_max) else 0.0),
+                       "active_obstacles": r.active_obstacles, "fallback": self._fallback_kind,
+                       "fallback_reason": self._fallback_reason,
+                       "fallback_since_ns": (-1 if self._fallback_since is None
+                                             else self._fallback_since),
                        "fallback_count": r.fallback_count, "solver": self.controller.config.solver,
                        "stamp_ns": stamp_ns})
         values.update(self.reference.diagnostic_values())
-        level = "OK" if r.success else "WARN"
+        self._slack_period_max = 0.0
+        level = "OK" if r.success and self._fallback_kind == "none" else "WARN"
         if r.slack_max > 1e-6 and math.isfinite(r.slack_max):
             level = "WARN"
-        status = diagnostic_status(f"{self.get_name()}: cbf-nmpc", values, level=level,
+        status = diagnostic_status(f"{self.get_fully_qualified_name()}: cbf-nmpc", values, level=level,
                                    message=r.status, hardware_id="ballbot")
         self.diag_pub.publish(diagnostic_array(stamp_ns, [status]))
 

@@ -12,6 +12,11 @@ nmpc_node:
     command_delay: 0.004        # wall s, best-case estimate->plant transport (realtime)
     stale_after: 0.05           # wall s of extra lag after which an estimate is answered by the
                                 # fallback without a solve (realtime: catch up after a slow step)
+    estimate_timeout: 0.1       # s of sim time an estimate may lag /clock (realtime) before the
+                                # LQR fallback answers it: a stale estimate is never planned on
+    obstacle_loss_timeout: 0.1  # s of sim time without obstacle messages (realtime) -> brake_and_hold;
+                                # lockstep: one obstacle_timeout without the message of t_k
+    max_future: 1.0             # s; estimates/obstacles stamped further past /clock are dropped
     frame_id: odom              # frame of the predicted path
     nmpc:
       horizon: 0.5              # s, Table 1's prediction horizon T

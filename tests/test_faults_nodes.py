@@ -171,8 +171,11 @@ def test_obstacle_node_loss_brakes_and_holds_with_the_last_obstacles(probe, node
     with p.lock:
         final = p.truth[-1]
         stops = [t for t in p.truth if t[0] >= t_kill + 2 * NS]
-    speed = float(np.hypot(final[2][0], final[2][1]))
-    assert speed < 0.05, f"still moving at {speed:.3f} m/s"
+    # D(t) of eq. (26) shakes the ball at 10 Hz (instantaneous speed up to ~0.09 m/s even when
+    # holding at the goal of an undisturbed run), so rest is the mean velocity over the last 1 s
+    last_s = np.array([t[2][:2] for t in p.truth if t[0] >= final[0] - NS])
+    speed = float(np.hypot(*last_s.mean(axis=0)))
+    assert speed < 0.05, f"still moving at {speed:.3f} m/s (mean over the last second)"
     spread = np.ptp(np.array([t[1][:2] for t in stops]), axis=0).max()
     assert spread < 0.05, f"not holding: moved {spread:.3f} m in the last seconds"
     print(f"\nobstacle node lost at {t_kill / NS:.2f} s: brake_and_hold from {since / NS:.3f} s, "
@@ -191,7 +194,11 @@ def test_stale_estimate_makes_the_controller_fall_back(probe, node_processes, tm
                          nmpc_args=["--ros-args", "-r", "ballbot/estimate:=ballbot/estimate_delayed"])
     node_processes += list(procs.values())
     _wait_end(procs)
-    assert procs["sim"].popen.returncode == 0, procs["sim"].logs()
+    # Fed only 200-ms-old estimates nothing can balance this robot (unstable pole 7.2 rad/s:
+    # e^(7.2 * 0.2) = 4.2x growth per delay), so the plant may tumble and the sim stop with
+    # "plant state became non-finite" (exit 1). What must hold is below: the controller sees
+    # the staleness, answers with its counted fallback, and never sends a non-finite torque.
+    assert procs["sim"].popen.returncode in (0, 1), procs["sim"].logs()
     assert procs["nmpc"].alive(), procs["nmpc"].logs()
     with p.lock:
         eff = np.array([t[3] for t in p.truth])
