@@ -250,7 +250,8 @@ class NmpcNode(Node):
         d_hat = q3 - self.model.known_acceleration(x)
         estimate = StateEstimate(stamp, x, d_hat)
         if self.config.mode == "realtime" and self._obstacles_seen and self._lost_since is None \
-                and stamp - self.latest_obstacles[0] > int(self.config.obstacle_loss_timeout * NS):
+                and self.get_clock().now().nanoseconds - self.latest_obstacles[0] \
+                > int(self.config.obstacle_loss_timeout * NS):
             self._obstacles_lost(stamp)
         if self.config.mode == "lockstep" and stamp not in self.obstacles \
                 and self._lost_since is None and self.count_publishers(topics.OBSTACLES) > 0:
@@ -321,11 +322,14 @@ class NmpcNode(Node):
             result = self.controller.step(estimate, reference, obstacles, delay=delay)
             self._solve_ema += 0.1 * (result.solve_time - self._solve_ema)
         self.result = result
-        kind = "brake_and_hold" if self._lost_since is not None else result.fallback
+        # a solver/stale fallback names itself; brake_and_hold is the mode of a normal solve
+        kind = result.fallback
+        if kind == "none" and self._lost_since is not None:
+            kind = "brake_and_hold"
         if kind != "none":
             if self._fallback_since is None or kind != self._fallback_kind:
-                self._fallback_since = (estimate.stamp_ns if self._lost_since is None
-                                        else self._lost_since)
+                self._fallback_since = (self._lost_since if kind == "brake_and_hold"
+                                        else estimate.stamp_ns)
             self._fallback_reason = (f"obstacle messages lost at {self._lost_since} ns"
                                      if kind == "brake_and_hold" else result.status)
         else:

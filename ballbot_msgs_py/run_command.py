@@ -117,7 +117,9 @@ def node_argv(node: str, namespace: str, options: RunOptions, scenario_path: str
         # summary would start a few instants late, depending on the machine's load
         overrides.append(f"min_ground_truth_subscribers:={2 if options.bag else 1}")
     elif node == "eso_node":
-        overrides.append(f"mode:={mode}")
+        # estimates (and odom) at 100 Hz: every control instant and ground-truth stamp is on
+        # that grid, and publishing 500 Hz Odometry cost ~145 us per sample in the lockstep chain
+        overrides += [f"mode:={mode}", "estimate_rate:=100.0"]
     elif node == "obstacles_node":
         overrides += [f"scenario_file:={scenario_path}"]
         if others:
