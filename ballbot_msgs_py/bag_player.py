@@ -28,6 +28,7 @@ from typing import Callable
 
 from ballbot_msgs_py.bag_reader import BagReader
 from ballbot_msgs_py.errors import BagError
+from ballbot_msgs_py.node_runtime import install_stop_handlers, restore_handlers
 
 CLOCK_TOPIC = "/clock"
 
@@ -271,7 +272,6 @@ def run_player(path, options: PlayerOptions, stop: threading.Event | None = None
                ros_args: list[str] | None = None) -> PlayStats:
     """Open ``path`` and play it in this process with its own rclpy context."""
     import os
-    import signal
 
     import rclpy
     from rclpy.signals import SignalHandlerOptions
@@ -281,10 +281,7 @@ def run_player(path, options: PlayerOptions, stop: threading.Event | None = None
     for p in reader.info.problems:
         log(f"play: note: {p}")
     stop = stop or threading.Event()
-    previous = {}
-    if install_signal_handlers and threading.current_thread() is threading.main_thread():
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            previous[sig] = signal.signal(sig, lambda *_: stop.set())
+    previous = install_stop_handlers(stop, install_signal_handlers)
     context = rclpy.Context()
     rclpy.init(args=["bag_player"] + list(ros_args or []), context=context,
                signal_handler_options=SignalHandlerOptions.NO)
@@ -304,6 +301,5 @@ def run_player(path, options: PlayerOptions, stop: threading.Event | None = None
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown(context=context)
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+        restore_handlers(previous)
     return stats

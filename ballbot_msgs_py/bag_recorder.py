@@ -34,6 +34,7 @@ from typing import Callable
 
 from ballbot_msgs_py.bag_writer import DEFAULT_CHUNK_SIZE, DEFAULT_FLUSH_INTERVAL, BagWriter
 from ballbot_msgs_py.errors import BagError
+from ballbot_msgs_py.node_runtime import install_stop_handlers, restore_handlers
 
 
 def _stderr(line: str) -> None:
@@ -259,7 +260,6 @@ def run_recorder(options: RecorderOptions, stop: threading.Event | None = None, 
 
     Owns its own rclpy context. Returns the bag metadata. Raises BagError for bag problems.
     """
-    import signal
 
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
@@ -267,10 +267,7 @@ def run_recorder(options: RecorderOptions, stop: threading.Event | None = None, 
     from rclpy.signals import SignalHandlerOptions
 
     stop = stop or threading.Event()
-    previous = {}
-    if install_signal_handlers and threading.current_thread() is threading.main_thread():
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            previous[sig] = signal.signal(sig, lambda *_: stop.set())
+    previous = install_stop_handlers(stop, install_signal_handlers)
     context = rclpy.Context()
     rclpy.init(args=["bag_recorder"] + list(ros_args or []), context=context,
                signal_handler_options=SignalHandlerOptions.NO)
@@ -303,6 +300,5 @@ def run_recorder(options: RecorderOptions, stop: threading.Event | None = None, 
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown(context=context)
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+        restore_handlers(previous)
     return meta

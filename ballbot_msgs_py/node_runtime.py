@@ -12,7 +12,9 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
+import threading
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -105,3 +107,22 @@ def _make_executor():
             pass
     from rclpy.executors import SingleThreadedExecutor
     return SingleThreadedExecutor()
+
+
+def install_stop_handlers(stop: threading.Event, install: bool = True) -> dict:
+    """Make SIGINT and SIGTERM set ``stop`` (main thread only); return the previous handlers.
+
+    For tools that finalize files on Ctrl-C (recorder, player): pass the result to
+    :func:`restore_handlers` once done.
+    """
+    previous = {}
+    if install and threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            previous[sig] = signal.signal(sig, lambda *_: stop.set())
+    return previous
+
+
+def restore_handlers(previous: dict) -> None:
+    """Put back the signal handlers that :func:`install_stop_handlers` replaced."""
+    for sig, handler in previous.items():
+        signal.signal(sig, handler)
