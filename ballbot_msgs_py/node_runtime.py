@@ -77,7 +77,7 @@ def run_node(node_name: str, description: str, config_cls: type,
         node = make_node(config, ros_args)
         executor = _make_executor()
         executor.add_node(node)
-        executor.spin()
+        spin_until_shutdown(executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except BallbotError as exc:
@@ -94,19 +94,32 @@ def run_node(node_name: str, description: str, config_cls: type,
 
 
 def _make_executor():
-    """SingleThreadedExecutor by default; BALLBOT_EXECUTOR=events opts into the EventsExecutor.
+    """The EventsExecutor by default; ``BALLBOT_EXECUTOR=single`` selects the SingleThreadedExecutor.
 
-    rclpy 7.1.6's experimental EventsExecutor stopped dispatching after its first callbacks
-    here (seen with a timer plus a /clock subscription) and ignored SIGINT, so it is opt-in.
+    Measured on this 2-core machine (``make bench``, closed loop): the EventsExecutor costs a
+    fraction of the single-threaded one per message (no wait set rebuilt for every callback),
+    which is what lets the graph run in real time. Its ``spin()`` busy-waits without dispatching
+    in rclpy 7.1.6, so :func:`spin_until_shutdown` drives it with ``spin_once``.
     """
-    if os.environ.get("BALLBOT_EXECUTOR", "single") == "events":
-        try:
-            from rclpy.experimental import EventsExecutor
-            return EventsExecutor()
-        except ImportError:  # pragma: no cover - older rclpy
-            pass
+    choice = os.environ.get("BALLBOT_EXECUTOR", "events")
+    if choice == "events":
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor()
     from rclpy.executors import SingleThreadedExecutor
     return SingleThreadedExecutor()
+
+
+def spin_until_shutdown(executor, period: float = 0.1) -> None:
+    """Dispatch callbacks until the context shuts down (SIGINT/SIGTERM or a node's own stop).
+
+    ``spin_once`` with a timeout instead of ``spin()``: rclpy 7.1.6's ``EventsExecutor.spin()``
+    never dispatched here (a node's timers and subscriptions stayed silent), ``spin_once`` does.
+    """
+    import rclpy
+
+    context = executor.context
+    while rclpy.ok(context=context):
+        executor.spin_once(timeout_sec=period)
 
 
 def install_stop_handlers(stop: threading.Event, install: bool = True) -> dict:

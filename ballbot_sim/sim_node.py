@@ -301,9 +301,6 @@ class SimNode(Node):
 
 def main(argv=None) -> int:
     """Entry point; returns the exit code (0 done or stopped, 1 sim failure, 2 bad config)."""
-    # The EventsExecutor of rclpy 7.1.6 never fires timers here (start, resend and the real-time
-    # loop are timers), so this node always runs on the single-threaded executor.
-    os.environ["BALLBOT_EXECUTOR"] = "single"
     holder: list[SimNode] = []
 
     def make(config: SimConfig, _ros_args):

@@ -52,8 +52,7 @@ def run(quick: bool = False) -> dict:
     log_dir = Path(tempfile.mkdtemp(prefix="bench_obstacles_"))
     proc = NodeProcess("ballbot_obstacles.obstacles_node", [
         "--params-file", str(CONFIG / "obstacles_node.yaml"), "-p", f"scenario_file:={SCENARIO}",
-        "-p", "use_estimator:=true", "-p", "position_noise_std:=0.01"], log_dir,
-        env={"BALLBOT_EXECUTOR": "single"})
+        "-p", "use_estimator:=true", "-p", "position_noise_std:=0.01"], log_dir)
     rclpy.init()
     node = rclpy.create_node("bench_obstacles_probe")
     arrivals: list[tuple[float, int]] = []

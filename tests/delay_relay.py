@@ -13,9 +13,10 @@ import sys
 import time
 
 import rclpy
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException
 from sensor_msgs.msg import JointState
 
+from ballbot_msgs_py.node_runtime import _make_executor, spin_until_shutdown
 from ballbot_msgs_py.qos import STREAM
 
 
@@ -40,10 +41,10 @@ def main() -> int:
 
     node.create_subscription(JointState, sys.argv[1], on_msg, STREAM)
     node.create_timer(0.001, flush)
-    executor = SingleThreadedExecutor()
+    executor = _make_executor()
     executor.add_node(node)
     try:
-        executor.spin()
+        spin_until_shutdown(executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

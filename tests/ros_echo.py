@@ -12,7 +12,7 @@ import rclpy
 from rclpy.executors import ExternalShutdownException
 from sensor_msgs.msg import JointState
 
-from ballbot_msgs_py.node_runtime import _make_executor
+from ballbot_msgs_py.node_runtime import _make_executor, spin_until_shutdown
 
 
 def main() -> int:
@@ -26,7 +26,7 @@ def main() -> int:
     executor = _make_executor()
     executor.add_node(node)
     try:
-        executor.spin()
+        spin_until_shutdown(executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

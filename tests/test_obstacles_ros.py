@@ -30,9 +30,6 @@ pytestmark = pytest.mark.ros
 SCENARIO = CONFIG / "scenarios" / "paper_moving.yaml"
 ODOM_TOPIC = "/robot2/ballbot/ground_truth/odom"
 PERIOD_NS = 20_000_000
-# rclpy 7.1.6's EventsExecutor (node_runtime's default) dispatches nothing after the first
-# spin_once here and ignores SIGINT; run the node on the single-threaded executor.
-NODE_ENV = {"BALLBOT_EXECUTOR": "single"}
 NOISE = 0.01
 ODOM_P0 = np.array([1.0, 2.0])
 ODOM_V = np.array([0.5, -0.2])
@@ -81,12 +78,10 @@ def test_broadcast_on_clock_grid_with_tracked_odometry(probe, node_processes, tm
               "-p", f"scenario_file:={SCENARIO}"]
     node_processes.append(NodeProcess("ballbot_obstacles.obstacles_node", common + [
         "-p", f"tracked_odometry_topics:=[{ODOM_TOPIC}]", "-p", "tracked_radii:=[0.25]",
-        "-p", "tracked_timeout:=0.5"], tmp_path, name="obstacles_exact",
-        env=NODE_ENV))
+        "-p", "tracked_timeout:=0.5"], tmp_path, name="obstacles_exact"))
     node_processes.append(NodeProcess("ballbot_obstacles.obstacles_node", common + [
         "-p", f"position_noise_std:={NOISE}", "-p", "noise_seed:=7",
-        "--ros-args", "-r", "__ns:=/noisy"], tmp_path, name="obstacles_noisy",
-        env=NODE_ENV))
+        "--ros-args", "-r", "__ns:=/noisy"], tmp_path, name="obstacles_noisy"))
 
     def connected():
         executor.spin_once(timeout_sec=0.01)

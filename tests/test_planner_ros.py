@@ -101,7 +101,7 @@ def test_reference_inputs_over_ros(ros_node, node_processes, tmp_path):
                        ["-p", "nominal_speed:=0.5", "-p", "cmd_vel_timeout:=0.5",
                         "-p", "stop_deceleration:=0.5", "-p", "warning_period:=5.0",
                         "-p", "goal_topic:=goal_pose"],
-                       tmp_path, env={"BALLBOT_EXECUTOR": "single"})
+                       tmp_path)
     node_processes.append(host)
     probes: list[Path] = []
     node.create_subscription(Path, "/reference_probe", probes.append, RELIABLE)
