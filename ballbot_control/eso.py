@@ -49,7 +49,10 @@ the error under D(t) is the continuous observer's own (its 270 rad/s bandwidth a
 45 Hz = 283 rad/s part of eq. 26) and hardly depends on the rate from 200 Hz up; the tilt-rate
 estimate RMS is about 1.0 deg/s at every rate for the same reason. ZOH's error scales with T
 (mostly its one-sample delay). So: FOH at >= 200 Hz meets the 0.2 deg bound by two orders of
-magnitude; we run at the default 500 Hz measurement rate (T = 2 ms = 0.54 / 270 rad/s).
+magnitude. The default measurement rate is 200 Hz (T = 5 ms = 1.35 / 270 rad/s): as accurate as
+500 Hz under D(t), and 2.5x fewer messages through the sim -> ESO chain, which is what limits the
+ROS graph's speed on a 2-core machine (lockstep ``paper_moving`` RTF 1.36 at 500 Hz, 1.56 at
+200 Hz, measured with ``orchestrate.py run``).
 
 Pure: numpy, scipy and CasADi only.
 """

@@ -66,7 +66,7 @@ class EsoNodeConfig:
     alpha_3: float = 1.5
     epsilon: float = 0.01
     measurement_hold: str = "foh"
-    measurement_rate: float = 500.0
+    measurement_rate: float = 200.0
     control_rate: float = 50.0
     estimate_rate: float = 0.0
     mode: str = "lockstep"

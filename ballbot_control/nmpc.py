@@ -216,17 +216,24 @@ class Nmpc:
         self.steps = 0
         self.u_last = np.zeros(N_U)
 
-    def warm_up(self) -> None:
-        """One throw-away solve at upright rest (loads the compiled code and the QP plugin, so
-        the first real solve is not the slowest); forgets it and zeroes the counters."""
+    def warm_up(self, keep: bool = False) -> None:
+        """One cold solve at upright rest at t = 0 (loads the compiled code and the QP plugin,
+        so the first real solve is not the slowest); zeroes the counters.
+
+        With ``keep`` the solution stays as the warm start, so the first real step runs
+        ``sqp_iterations`` instead of the cold ``initial_sqp_iterations`` (real time: the cold
+        start took longer than a control period and missed the first deadline).
+        """
         pr = self.problem
         slots = self._relevant(np.zeros(N_X), (), 0).slots if self.n_slots else np.zeros(0)
         p = pr.pack(np.zeros(N_X), np.zeros(N_Q), np.zeros((pr.n + 1, N_X)), slots)
         try:
-            self.solver.solve(np.zeros(pr.nw), p, True)
+            w, ok, _, _ = self.solver.solve(np.zeros(pr.nw), p, True)
         except RuntimeError:
-            pass
+            w, ok = None, False
         self.reset()
+        if keep and ok and np.all(np.isfinite(w)):
+            self._w, self._w_t_ns = w, 0
         self.steps = 0
         self.fallback.count_shifted = self.fallback.count_lqr = 0
         self.fallback.plan = None

@@ -172,7 +172,8 @@ class NmpcNode(Node):
         self._fallback_reason = ""
         self._fallback_since: int | None = None
         self._slack_period_max = 0.0
-        self.controller.warm_up()
+        # real time: start warm (the cold start's 30 SQP iterations outlast a control period)
+        self.controller.warm_up(keep=config.mode == "realtime")
         cfg = self.controller.config
         self.get_logger().info(
             f"NMPC {cfg.solver}/{cfg.qp_solver}, horizon {cfg.horizon:g} s in {cfg.stages} x "

@@ -117,9 +117,10 @@ def node_argv(node: str, namespace: str, options: RunOptions, scenario_path: str
         # summary would start a few instants late, depending on the machine's load
         overrides.append(f"min_ground_truth_subscribers:={2 if options.bag else 1}")
     elif node == "eso_node":
-        # estimates (and odom) at 100 Hz: every control instant and ground-truth stamp is on
-        # that grid, and publishing 500 Hz Odometry cost ~145 us per sample in the lockstep chain
-        overrides += [f"mode:={mode}", "estimate_rate:=100.0"]
+        # estimates (and odom) at the control rate: the controller uses no others, and each
+        # extra estimate costs the whole chain (lockstep paper_moving RTF 1.37 at 100 Hz
+        # estimates, 1.58 at 50 Hz, measured)
+        overrides += [f"mode:={mode}", "estimate_rate:=50.0"]
     elif node == "obstacles_node":
         overrides += [f"scenario_file:={scenario_path}"]
         if others:

@@ -62,8 +62,9 @@ class SimConfig:
     """
 
     integration_rate: float = 1000.0
-    measurement_rate: float = 500.0
+    measurement_rate: float = 200.0
     control_rate: float = 50.0
+    clock_rate: float = 100.0
     ground_truth_rate: float = 100.0
     diagnostics_rate: float = 1.0
     mode: str = "lockstep"
@@ -85,12 +86,16 @@ class SimConfig:
         ctrl = period_ns(self.control_rate, "control_rate")
         gt = period_ns(self.ground_truth_rate, "ground_truth_rate")
         diag = period_ns(self.diagnostics_rate, "diagnostics_rate")
+        clock = period_ns(self.clock_rate, "clock_rate")
         require(meas % dt == 0, "measurement_rate",
                 f"period {meas} ns is not a multiple of the integration period {dt} ns")
-        for name, p in (("control_rate", ctrl), ("ground_truth_rate", gt),
-                        ("diagnostics_rate", diag)):
+        for name, p in (("control_rate", ctrl), ("clock_rate", clock),
+                        ("ground_truth_rate", gt), ("diagnostics_rate", diag)):
             require(p % meas == 0, name,
                     f"period {p} ns is not a multiple of the measurement period {meas} ns")
+        # every control instant is a /clock tick: sim-time nodes (obstacles, NMPC) act on them
+        require(ctrl % clock == 0, "clock_rate",
+                f"period {clock} ns does not divide the control period {ctrl} ns")
         require(self.mode in MODES, "mode", f"must be one of {MODES}, got {self.mode!r}")
         require(self.disturbance in DISTURBANCES, "disturbance",
                 f"must be one of {DISTURBANCES}, got {self.disturbance!r}")
@@ -131,6 +136,10 @@ class SimConfig:
     @property
     def control_period_ns(self) -> int:
         return period_ns(self.control_rate, "control_rate")
+
+    @property
+    def clock_period_ns(self) -> int:
+        return period_ns(self.clock_rate, "clock_rate")
 
     @property
     def ground_truth_period_ns(self) -> int:
@@ -177,6 +186,7 @@ class SimCore:
         self.meas_ns = config.measurement_period_ns
         self.ctrl_ns = config.control_period_ns
         self.gt_ns = config.ground_truth_period_ns
+        self.clock_ns = config.clock_period_ns
         self.diag_ns = config.diagnostics_period_ns
         self.steps_per_measurement = self.meas_ns // self.dt_ns
         self.measurements_per_control = self.ctrl_ns // self.meas_ns
@@ -243,6 +253,9 @@ class SimCore:
 
     def is_control_instant(self, t_ns: int) -> bool:
         return t_ns % self.ctrl_ns == 0
+
+    def is_clock_instant(self, t_ns: int) -> bool:
+        return t_ns % self.clock_ns == 0
 
     def is_ground_truth_instant(self, t_ns: int) -> bool:
         return t_ns % self.gt_ns == 0

@@ -5,8 +5,9 @@ Run::
     python -m ballbot_sim.sim_node --params-file config/model.yaml \
         --params-file config/sim_node.yaml [-p name:=value] [--ros-args -r __ns:=/robot1]
 
-Publishes ``/clock`` and ``ballbot/measurement`` at every measurement instant,
-``ballbot/ground_truth/{odom,state}`` at the ground-truth rate and ``/diagnostics``; subscribes
+Publishes ``ballbot/measurement`` at every measurement instant, ``/clock`` at ``clock_rate``
+(every control instant is a tick), ``ballbot/ground_truth/{odom,state}`` at the ground-truth rate
+and ``/diagnostics``; subscribes
 ``ballbot/wheel_torque_cmd``. Topic names are relative to each entry of ``robot_namespaces``.
 
 Lockstep (default; ARCHITECTURE.md): at each control instant t_k the sim publishes the measurement
@@ -138,8 +139,9 @@ class SimNode(Node):
 
     # ---- publishing ---------------------------------------------------------------------------
     def _publish_instant(self, t_ns: int, states: np.ndarray) -> None:
-        """Clock and measurements at t_ns; ground truth and diagnostics when due."""
-        self._clock_pub.publish(Clock(clock=cv.ns_to_stamp(t_ns)))
+        """Measurements at t_ns; /clock, ground truth and diagnostics when due."""
+        if self.core.is_clock_instant(t_ns):
+            self._clock_pub.publish(Clock(clock=cv.ns_to_stamp(t_ns)))
         for i, pub in enumerate(self._meas_pubs):
             pub.publish(cv.measurement_msg(t_ns, states[i, :5]))
         if self.core.is_ground_truth_instant(t_ns):

@@ -7,7 +7,7 @@ eso_node:
     alpha_3: 1.5
     epsilon: 0.01               # poles at eig(H)/epsilon: -20.5, -194.7 +/- 187.3j rad/s
     measurement_hold: foh       # foh: q linear between samples (accurate); zoh: q_{k-1} held
-    measurement_rate: 500.0     # Hz, the sim's measurement grid (nominal sample period)
+    measurement_rate: 200.0     # Hz, the sim's measurement grid (nominal sample period)
     control_rate: 50.0          # Hz, the controller's grid; lockstep waits for its commands
     estimate_rate: 0.0          # Hz; 0 = an estimate for every measurement
     mode: lockstep              # lockstep | realtime (no waiting; latest command, zero before any)

@@ -5,8 +5,10 @@ sim_node:
   ros__parameters:
     mode: lockstep            # lockstep (bit-for-bit reproducible) | realtime (wall-clock paced)
     integration_rate: 1000.0  # RK4 step
-    measurement_rate: 500.0   # /clock and ballbot/measurement
+    measurement_rate: 200.0   # ballbot/measurement (the ESO needs >= 200 Hz with FOH: eso.py)
     control_rate: 50.0        # lockstep: the sim waits for the command stamped at each instant
+    clock_rate: 100.0         # /clock; its period must divide the control period (every control
+                              # instant is a tick). Each tick wakes every sim-time node, so not 500 Hz
     ground_truth_rate: 100.0  # ballbot/ground_truth/{odom,state}
     diagnostics_rate: 1.0     # /diagnostics (sim time)
     torque_limit: 10.0        # saturation of each wheel torque [N m] (not given in the paper)

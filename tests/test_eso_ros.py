@@ -31,8 +31,9 @@ from ballbot_sim.dynamics import BallbotModel  # noqa: E402
 pytestmark = pytest.mark.ros
 
 MS = 1_000_000
+# the protocol tests below step a 2 ms (500 Hz) measurement grid
 ESO_ARGS = ["--params-file", str(CONFIG / "model.yaml"), "--params-file",
-            str(CONFIG / "eso_node.yaml")]
+            str(CONFIG / "eso_node.yaml"), "-p", "measurement_rate:=500.0"]
 
 
 def _joint_state(stamp_ns: int, names, position=(), effort=()) -> JointState:
@@ -221,9 +222,9 @@ def test_lockstep_estimate_tracks_ground_truth(probe, node_processes, tmp_path, 
 
     p.node.create_subscription(JointState, topics.ESTIMATE, on_estimate, p.reliable)
     p.node.create_subscription(JointState, topics.GROUND_TRUTH_STATE, p.truth.append, p.reliable)
-    eso = NodeProcess("ballbot_control.eso_node", ESO_ARGS, tmp_path, name="eso_node")
+    eso = NodeProcess("ballbot_control.eso_node", ESO_ARGS[:4], tmp_path, name="eso_node")
     node_processes.append(eso)
-    sim = NodeProcess("ballbot_sim.sim_node", [
+    sim = NodeProcess("ballbot_sim.sim_node", [   # both at the configured (default) rate
         "--params-file", str(CONFIG / "model.yaml"), "--params-file", str(CONFIG / "sim_node.yaml"),
         "-p", f"duration:={SIM_DURATION}", "-p", "initial_state:=[0.0, 0.0, 0.03, -0.02, 0.0]"],
         tmp_path, name="sim_node")

@@ -47,6 +47,23 @@ def test_stabilizes_nonlinear_model_from_five_degrees(free_controller):
     assert out["fallback_count"] == 0
 
 
+def test_kept_warm_up_starts_warm_and_still_stabilizes():
+    # real time keeps the warm-up solution: the first step runs 1 SQP iteration, not 30
+    ctrl = Nmpc(NmpcConfig(**UNBOUNDED), MODEL)
+    ctrl.warm_up(keep=True)
+    x0 = np.zeros(10)
+    x0[3] = np.radians(5.0)
+    first = ctrl.step(StateEstimate(0, x0), HoldPosition([0.0, 0.0]))
+    assert first.success and first.iterations == 1
+    ctrl.warm_up(keep=True)
+    out = cl.run(ctrl, MODEL, x0, HoldPosition([0.0, 0.0]), [], 4.0, "none")
+    assert np.degrees(np.max(np.abs(out["x"][-1, 2:4]))) < 0.2
+    assert out["fallback_count"] == 0
+    cold = Nmpc(NmpcConfig(**UNBOUNDED), MODEL)
+    cold.warm_up()
+    assert cold.step(StateEstimate(0, x0), HoldPosition([0.0, 0.0])).iterations > 1
+
+
 def test_single_static_obstacle_on_the_path_is_avoided():
     ctrl = Nmpc(NmpcConfig(), MODEL)
     ref = from_waypoints([[0.0, 0.0], [2.0, 0.0]], 0.3)

@@ -40,9 +40,9 @@ def test_orchestrated_bag_is_read_alike_by_independent_readers_with_grid_counts(
     controls = int(round(DURATION * 50)) + 1            # 50 Hz control grid
     # resends (same stamp) may add a few; none may be missing
     assert controls <= counts["/ballbot/wheel_torque_cmd"] <= controls + 5
-    measurements = int(round(DURATION * 500)) + 1
+    measurements = int(round(DURATION * 200)) + 1       # 200 Hz (sim_node.yaml)
     assert measurements <= counts["/ballbot/measurement"] <= measurements + 5
-    assert counts["/clock"] == counts["/ballbot/measurement"]  # published together
+    assert instants <= counts["/clock"] <= instants + 5        # 100 Hz (+ resends)
     assert counts["/ballbot/obstacles"] >= controls
 
 

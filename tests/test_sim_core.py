@@ -13,13 +13,22 @@ from ballbot_sim.sim_core import SimConfig, SimCore, period_ns, saturate
 
 @pytest.fixture(scope="module")
 def core_none():
-    return SimCore(SimConfig(disturbance="none", initial_state=(0.1, -0.2, 0.05, -0.03, 0.2)))
+    return SimCore(SimConfig(disturbance="none", measurement_rate=500.0,
+                             initial_state=(0.1, -0.2, 0.05, -0.03, 0.2)))
 
 
 def test_defaults_give_the_contract_grid():
     c = SimConfig()
     assert (c.integration_period_ns, c.measurement_period_ns, c.control_period_ns,
-            c.ground_truth_period_ns) == (1_000_000, 2_000_000, 20_000_000, 10_000_000)
+            c.ground_truth_period_ns, c.clock_period_ns) == (
+                1_000_000, 5_000_000, 20_000_000, 10_000_000, 10_000_000)
+
+
+def test_clock_ticks_at_every_control_instant_and_no_faster_than_its_rate():
+    core = SimCore(SimConfig(disturbance="none", clock_rate=100.0))
+    ticks = [t for t in range(0, 40_000_001, core.meas_ns) if core.is_clock_instant(t)]
+    assert ticks == list(range(0, 40_000_001, 10_000_000))
+    assert all(core.is_clock_instant(t) for t in range(0, 200_000_001, core.ctrl_ns))
 
 
 @pytest.mark.parametrize("mapping, key", [
@@ -29,6 +38,8 @@ def test_defaults_give_the_contract_grid():
     ({"measurement_rate": 300.0}, "measurement_rate"),
     ({"integration_rate": -1.0}, "integration_rate"),
     ({"ground_truth_rate": 300.0}, "ground_truth_rate"),
+    ({"clock_rate": 40.0}, "clock_rate"),              # 25 ms does not divide the 20 ms period
+    ({"clock_rate": 250.0}, "clock_rate"),             # 4 ms, not a multiple of 5 ms
     ({"mode": "fast"}, "mode"),
     ({"disturbance": "wind"}, "disturbance"),
     ({"torque_limit": 0.0}, "torque_limit"),
@@ -84,7 +95,7 @@ def test_control_period_equals_measurement_steps_bit_for_bit():
         a.apply(0, [0.5 * k, -0.1, 0.2])
         b.apply(0, [0.5 * k, -0.1, 0.2])
         _, states = a.advance_control_period()
-        for j in range(10):
+        for j in range(a.measurements_per_control):
             b.advance()
             assert states[j, 0].tobytes() == b.x[0].tobytes()
 

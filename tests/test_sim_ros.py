@@ -218,7 +218,7 @@ def test_realtime_counts_deadline_misses_without_commands(tmp_path):
     final = ctl.diagnostics[-1]
     assert final["state"] == "finished" and final["mode"] == "realtime"
     assert int(final["deadline_misses"]) == 30   # every control period of 0.6 s at 50 Hz
-    assert len(ctl.measurement_stamps[""]) >= 250
+    assert len(ctl.measurement_stamps[""]) >= 0.6 * 200 * 0.9   # 200 Hz (sim_node.yaml), paced
 
 
 @pytest.mark.parametrize("override, key", [
