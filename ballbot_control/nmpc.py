@@ -58,7 +58,7 @@ class NmpcConfig:
     step: float = 0.05
     control_period: float = 0.02
     solver: str = "sqp_rti"
-    qp_solver: str = "piqp"
+    qp_solver: str = "hpipm"
     sqp_iterations: int = 1
     initial_sqp_iterations: int = 30
     max_iter: int = 200

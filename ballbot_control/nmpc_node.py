@@ -371,6 +371,8 @@ class NmpcNode(Node):
                        "fallback_since_ns": (-1 if self._fallback_since is None
                                              else self._fallback_since),
                        "fallback_count": r.fallback_count, "solver": self.controller.config.solver,
+                       # QPs that hpipm did not solve and piqp answered (stage-wise layout)
+                       "qp_backup_solves": getattr(self.controller.solver, "backup_solves", 0),
                        "stamp_ns": stamp_ns})
         values.update(self.reference.diagnostic_values())
         self._slack_period_max = 0.0

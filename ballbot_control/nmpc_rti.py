@@ -110,7 +110,7 @@ class RtiSolver:
         self.stages = compiled(fn, enabled=cfg.compile)
         grad = casadi.gradient(pr.f_sym, pr.w_sym)
         self.grad = casadi.Function("nmpc_cost_grad", [pr.w_sym, pr.p_sym], [grad]).expand()
-        self.h = casadi.DM(pr.hessian)
+        self.h = self._hessian()
         qp_opts = {"error_on_fail": False}
         if cfg.qp_solver == "osqp":
             qp_opts["osqp"] = {"verbose": False, "eps_abs": 1e-6, "eps_rel": 1e-6,
@@ -121,13 +121,22 @@ class RtiSolver:
             qp_opts.update({"printLevel": "none", "sparse": True})
         elif cfg.qp_solver == "piqp":
             qp_opts["piqp"] = {"verbose": False, "max_iter": 100}
+        qp_opts.update(self._qp_options(cfg))
         self.qp = casadi.conic("nmpc_qp", cfg.qp_solver,
                                {"h": self.h.sparsity(), "a": self.a_sparsity}, qp_opts)
         self.iterations = cfg.sqp_iterations
         self.initial_iterations = cfg.initial_sqp_iterations
-        self.n_g = pr.lbg.size
+        self.n_g = self.a_sparsity.size1()
         self.lam_a = np.zeros(self.n_g)
         self.lam_x = np.zeros(pr.nw)
+
+    def _hessian(self) -> casadi.DM:
+        """The QP's constant Hessian (the cost is quadratic), in the QP's variable order."""
+        return casadi.DM(self.problem.hessian)
+
+    def _qp_options(self, cfg) -> dict:
+        """Extra options of the conic plugin (the stage-wise subclass adds its structure)."""
+        return {}
 
     def _build_pattern(self) -> None:
         """Row/column pattern of the constraint Jacobian, in the order :meth:`_values` fills."""

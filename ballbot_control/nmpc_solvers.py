@@ -36,6 +36,7 @@ Solvers
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import casadi
@@ -224,11 +225,21 @@ class IpoptSolver:
 
 
 def _rti(problem, cfg):
+    if cfg.qp_solver in STAGED_QP_SOLVERS:
+        if problem.m == 0:
+            # without CBF rows hpipm stalled at its iteration limit on every QP (measured,
+            # even at upright rest), so the no-CBF ablation solves its QP with piqp
+            cfg = dataclasses.replace(cfg, qp_solver="piqp")
+        else:
+            from ballbot_control.nmpc_rti_staged import StagedRtiSolver
+            return StagedRtiSolver(problem, cfg)
     from ballbot_control.nmpc_rti import RtiSolver
     return RtiSolver(problem, cfg)
 
 
 SOLVERS = {"ipopt": IpoptSolver, "sqp_rti": _rti}
+#: QP solvers that need the stage-wise layout of :mod:`ballbot_control.nmpc_rti_staged`
+STAGED_QP_SOLVERS = ("hpipm",)
 
 
 def make_solver(problem: OcpProblem, cfg):

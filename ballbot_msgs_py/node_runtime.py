@@ -11,6 +11,7 @@ factory. The command line is::
 from __future__ import annotations
 
 import argparse
+import gc
 import os
 import signal
 import sys
@@ -75,6 +76,10 @@ def run_node(node_name: str, description: str, config_cls: type,
     node = None
     try:
         node = make_node(config, ros_args)
+        # everything built so far (CasADi functions, messages, the model) lives for the whole
+        # run: move it out of the collector's generations, so a full collection stays short
+        gc.collect()
+        gc.freeze()
         executor = _make_executor()
         executor.add_node(node)
         spin_until_shutdown(executor)

@@ -152,6 +152,10 @@ def node_argv(node: str, namespace: str, options: RunOptions, scenario_path: str
     return argv
 
 
+#: niceness of the recorder in a run (the nodes run at the orchestrator's own)
+RECORDER_NICE = 10
+
+
 def recorder_argv(bag_dir: str) -> list[str]:
     """The recorder of the bag issue, recording every topic."""
     return [sys.executable, str(REPO / "orchestrate.py"), "record", "-o", bag_dir, "--all",
@@ -247,7 +251,9 @@ def _run(scenario, scenario_path, duration, options, env, out_dir, log_dir, stop
     t_sim_start = None
     try:
         if options.bag:
-            recorder = sup.start("recorder", recorder_argv(options.bag))
+            # below the nodes: a chunk write must not delay a command (real-time soak: 19
+            # deadline misses in 600 s with the recorder at the nodes' priority)
+            recorder = sup.start("recorder", recorder_argv(options.bag), nice=RECORDER_NICE)
             failure = _wait_recorder(monitor, recorder, stop)
         specs = scenario.robot_specs
 

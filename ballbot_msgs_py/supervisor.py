@@ -89,8 +89,15 @@ class Supervisor:
         self.cwd = cwd
         self.children: list[Child] = []
 
-    def start(self, name: str, argv: Sequence[str], env: Mapping[str, str] | None = None) -> Child:
-        """Start ``argv`` as its own process group; return the :class:`Child`."""
+    def start(self, name: str, argv: Sequence[str], env: Mapping[str, str] | None = None,
+              nice: int = 0) -> Child:
+        """Start ``argv`` as its own process group; return the :class:`Child`.
+
+        ``nice`` > 0 lowers its CPU priority (``nice -n``), for work that must not delay the
+        control chain on a small machine (the recorder).
+        """
+        if nice:
+            argv = ["nice", "-n", str(int(nice)), *argv]
         full_env = dict(self.env)
         if env:
             full_env.update(env)

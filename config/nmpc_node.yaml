@@ -22,7 +22,7 @@ nmpc_node:
       horizon: 0.5              # s, Table 1's prediction horizon T
       step: 0.05                # s, shooting interval (N = horizon / step = 10)
       solver: sqp_rti           # sqp_rti (real-time iterations) | ipopt (the reference)
-      qp_solver: piqp           # QP of the RTI: piqp (fastest measured) | osqp | qpoases | ...
+      qp_solver: hpipm          # QP of the RTI: hpipm (stage-wise, fastest measured) | piqp | osqp | qpoases | ...
       sqp_iterations: 1         # Gauss-Newton SQP iterations per control step
       initial_sqp_iterations: 30  # on the first step (cold start)
       max_iter: 200             # IPOPT iterations

@@ -148,6 +148,25 @@ def test_ipopt_reference_agrees_with_rti_on_one_step():
     np.testing.assert_allclose(u["sqp_rti"], u["ipopt"], atol=1e-3)
 
 
+@pytest.mark.parametrize("qp_solver", ["hpipm"])
+def test_stage_wise_qp_gives_the_same_steps_as_the_default_layout(qp_solver):
+    # the same QP laid out stage by stage (nmpc_rti_staged: tilt rows moved onto their stage,
+    # x_0 fixed by bounds) must give the same torques, with an obstacle and tilt active
+    x = np.r_[0.1, 0, 0, np.radians(3), 0, 0.2, 0, 0, 0, 0]
+    ref = from_waypoints([[0.0, 0.0], [3.0, 3.0]], 0.3536)
+    obstacle = [cl.ObstacleEstimate(0, np.array([0.45, 0.3]), np.zeros(2), 0.2, 0)]
+    steps = {}
+    for name in ("piqp", qp_solver):
+        ctrl = Nmpc(NmpcConfig(qp_solver=name), MODEL)
+        out = []
+        for k in range(3):
+            res = ctrl.step(StateEstimate(k * cl.CONTROL_NS, x), ref, obstacle)
+            assert res.success and res.fallback == "none", (name, res.status)
+            out.append(res.u)
+        steps[name] = np.array(out)
+    np.testing.assert_allclose(steps[qp_solver], steps["piqp"], atol=2e-4)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["paper_static", "paper_moving"])
 def test_paper_scenarios_in_process(name):
