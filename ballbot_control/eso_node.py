@@ -133,7 +133,7 @@ class EsoNode(Node):
         self._diag_period = int(round(config.diagnostics_period * NS))
         self._next_diag_ns: int | None = None
         self._last_bucket: int | None = None
-        self._last_published: tuple[int, JointState, Odometry] | None = None
+        self._last_published: tuple[int, JointState, Odometry | None] | None = None
         self.counts = {"processed": 0, "published": 0, "resent": 0, "dropped_measurements": 0,
                        "dropped_commands": 0, "uneven_periods": 0}
         self._residual_sq = 0.0
@@ -201,7 +201,8 @@ class EsoNode(Node):
         if arrival is Arrival.RESEND:
             if self._last_published is not None and self._last_published[0] == stamp:
                 self.estimate_pub.publish(self._last_published[1])
-                self.odom_pub.publish(self._last_published[2])
+                if self._last_published[2] is not None:
+                    self.odom_pub.publish(self._last_published[2])
                 self.counts["resent"] += 1
             return
         if arrival in (Arrival.OUT_OF_ORDER, Arrival.OVERFLOW):
@@ -237,9 +238,13 @@ class EsoNode(Node):
 
     def _publish(self, stamp_ns: int, est) -> None:
         msg = state_msg(stamp_ns, est.q1, est.q2, est.q3)
-        odom = odometry_msg(stamp_ns, est.state)
         self.estimate_pub.publish(msg)
-        self.odom_pub.publish(odom)
+        # odom only when someone listens (another robot's obstacle node, a recorder, RViz):
+        # building and publishing it cost ~100 us in the lockstep chain (measured)
+        odom = None
+        if self.odom_pub.get_subscription_count() > 0:
+            odom = odometry_msg(stamp_ns, est.state)
+            self.odom_pub.publish(odom)
         self._last_published = (stamp_ns, msg, odom)
         self.counts["published"] += 1
 

@@ -344,7 +344,8 @@ class NmpcNode(Node):
         self.last = (estimate.stamp_ns, cmd)
         self.counts["commands"] += 1
         states = result.states
-        if np.all(np.isfinite(states)):
+        # built only when someone listens (RViz, a recorder): it costs the controller's core
+        if self.path_pub.get_subscription_count() > 0 and np.all(np.isfinite(states)):
             dt_ns = int(round(self.controller.problem.dt * NS))
             times = [estimate.stamp_ns + k * dt_ns for k in range(states.shape[0])]
             self.path_pub.publish(path_msg(times, states[:, 0:2], self.config.frame_id,

@@ -80,7 +80,7 @@ def run_node(node_name: str, description: str, config_cls: type,
         # run: move it out of the collector's generations, so a full collection stays short
         gc.collect()
         gc.freeze()
-        executor = _make_executor()
+        executor = make_executor()
         executor.add_node(node)
         spin_until_shutdown(executor)
     except (KeyboardInterrupt, ExternalShutdownException):
@@ -98,7 +98,7 @@ def run_node(node_name: str, description: str, config_cls: type,
     return 0
 
 
-def _make_executor():
+def make_executor():
     """The EventsExecutor by default; ``BALLBOT_EXECUTOR=single`` selects the SingleThreadedExecutor.
 
     Measured on this 2-core machine (``make bench``, closed loop): the EventsExecutor costs a

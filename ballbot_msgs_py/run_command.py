@@ -116,6 +116,11 @@ def node_argv(node: str, namespace: str, options: RunOptions, scenario_path: str
         # the monitor (and the recorder) must be matched before t = 0, or a bag or the
         # summary would start a few instants late, depending on the machine's load
         overrides.append(f"min_ground_truth_subscribers:={2 if options.bag else 1}")
+        # /clock of t = 0 must reach the obstacle node (its own subscription and its time
+        # source) and each controller's time source, or the controller waits 0.5 s for the
+        # obstacles of t = 0 (seen); the recorder records /clock too
+        robots = len(scenario.robot_specs)
+        overrides.append(f"min_clock_subscribers:={3 * robots + (1 if options.bag else 0)}")
     elif node == "eso_node":
         # estimates (and odom) at the control rate: the controller uses no others, and each
         # extra estimate costs the whole chain (lockstep paper_moving RTF 1.37 at 100 Hz
@@ -230,17 +235,27 @@ def run(options: RunOptions) -> int:
 
 def _run(scenario, scenario_path, duration, options, env, out_dir, log_dir, stop) -> int:
     import rclpy
-    from rclpy.executors import SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
+
+    from ballbot_msgs_py.node_runtime import make_executor
 
     from ballbot_msgs_py.run_metrics import build_summary
     from ballbot_msgs_py.run_monitor import RunMonitor
 
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     monitor = RunMonitor(scenario, Path(scenario_path).read_text())
-    executor = SingleThreadedExecutor()
+    # the EventsExecutor: the monitor took 30 % of a core on the single-threaded one, next to
+    # nodes that need the CPU (2 cores here)
+    executor = make_executor()
     executor.add_node(monitor)
-    spinner = threading.Thread(target=executor.spin, daemon=True)
+    spinning = threading.Event()
+    spinning.set()
+
+    def spin() -> None:
+        while spinning.is_set():
+            executor.spin_once(timeout_sec=0.05)
+
+    spinner = threading.Thread(target=spin, daemon=True)
     spinner.start()
     sup = Supervisor(log_dir, env=env, cwd=REPO)
     recorder = None
@@ -265,12 +280,13 @@ def _run(scenario, scenario_path, duration, options, env, out_dir, log_dir, stop
                     nodes.append(sup.start(name, node_argv(node, spec.namespace, options,
                                                            scenario_path, duration, others,
                                                            scenario)))
-        # Controllers first (they hold their plans before sim time starts), then the sim, then
-        # the ESOs. The sim starts once its measurements have a subscriber: with a bag that is
-        # the recorder (subscribed in advance), so the recorder is matched to the sim before
-        # t = 0 and misses no ground truth; the sim re-sends t = 0 until the ESO answers.
+        # Controllers and ESOs first (the controllers hold their plans, and discovery between
+        # ESO and controller is done before sim time starts: an ESO started after the sim
+        # once left t = 0 unanswered for 2.5 s), then the sim. The sim also waits for the
+        # monitor and the recorder (min_ground_truth_subscribers), and re-sends t = 0 until
+        # the chain answers.
         if failure is None:
-            start_nodes(("obstacles_node", "nmpc_node"))
+            start_nodes(("obstacles_node", "nmpc_node", "eso_node"))
             failure = _wait_ready(monitor, scenario, sup, stop)
         sim = None
         if failure is None and stop.signum is None:
@@ -278,7 +294,6 @@ def _run(scenario, scenario_path, duration, options, env, out_dir, log_dir, stop
                                                   duration, scenario=scenario))
             nodes.append(sim)
             t_sim_start = time.monotonic()
-            start_nodes(("eso_node",))
             _say(options, f"run {scenario.name}: {len(sup.children)} processes, "
                           f"{duration:g} s of sim time, "
                           f"{'real time' if options.realtime else 'lockstep'}; logs in {log_dir}")
@@ -295,8 +310,9 @@ def _run(scenario, scenario_path, duration, options, env, out_dir, log_dir, stop
         start = monitor.first_truth_wall or t_sim_start or wall0
         wall = max(t_end - start, 0.0)
         truth, est, diags = monitor.snapshot()
-        executor.shutdown(timeout_sec=1.0)
+        spinning.clear()
         spinner.join(timeout=2.0)
+        executor.shutdown()
         monitor.destroy_node()
         rclpy.try_shutdown()
     summary = build_summary(scenario, truth, est, diags, wall)
@@ -347,13 +363,15 @@ def _wait_recorder(monitor, recorder, stop) -> str | None:
 
 
 def _wait_ready(monitor, scenario, sup, stop) -> str | None:
-    """Wait until every controller subscribes to its plan; a child's exit is a failure."""
+    """Wait until every controller subscribes to its plan and every ESO publishes its
+    estimate; a child's exit is a failure."""
     deadline = time.monotonic() + READY_TIMEOUT_S
     while time.monotonic() < deadline and stop.signum is None:
         dead = sup.exited()
         if dead:
             return _death(dead[0])
-        if all(monitor.plan_subscribers(s.namespace, "nmpc_node") for s in scenario.robot_specs):
+        if all(monitor.plan_subscribers(s.namespace, "nmpc_node")
+               and monitor.estimate_published(s.namespace) for s in scenario.robot_specs):
             time.sleep(0.5)             # let the matches complete, then help volatile readers
             monitor.republish_plans()
             time.sleep(0.2)
@@ -361,7 +379,8 @@ def _wait_ready(monitor, scenario, sup, stop) -> str | None:
         time.sleep(0.05)
     if stop.signum is not None:
         return None
-    return f"the controllers did not subscribe to their plans within {READY_TIMEOUT_S:g} s"
+    return (f"the controllers and observers did not come up (plan subscribed, estimate "
+            f"published) within {READY_TIMEOUT_S:g} s")
 
 
 def _watch(monitor, sup, sim, stop, options, wall0) -> str | None:

@@ -176,6 +176,11 @@ class RunMonitor(Node):
         return any(info.node_name == node_name
                    for info in self.get_subscriptions_info_by_topic(topic))
 
+    def estimate_published(self, namespace: str) -> bool:
+        """True when this robot's ESO publishes its estimate (as this node's graph sees it)."""
+        topic = self.resolve_topic_name(robot_topic(namespace, topics.ESTIMATE))
+        return self.count_publishers(topic) > 0
+
     def scenario_recorded(self) -> bool:
         """True when some other node (the recorder) subscribes to the scenario topic."""
         return any(info.node_name != self.get_name()

@@ -74,9 +74,10 @@ class SimConfig:
     initial_states: tuple[float, ...] = ()
     robot_namespaces: tuple[str, ...] = ("",)
     duration: float = 0.0
-    resend_timeout: float = 0.5
+    resend_timeout: float = 0.1
     start_timeout: float = 0.0
     min_ground_truth_subscribers: int = 0
+    min_clock_subscribers: int = 0
     compile: bool = True
     model: ModelParams = field(default_factory=ModelParams)
 
@@ -121,6 +122,8 @@ class SimConfig:
                 f"must be > 0 wall seconds, got {self.resend_timeout!r}")
         require(self.min_ground_truth_subscribers >= 0, "min_ground_truth_subscribers",
                 f"must be >= 0, got {self.min_ground_truth_subscribers!r}")
+        require(self.min_clock_subscribers >= 0, "min_clock_subscribers",
+                f"must be >= 0, got {self.min_clock_subscribers!r}")
         require(self.start_timeout >= 0, "start_timeout",
                 f"must be >= 0 wall seconds (0 = wait forever), got {self.start_timeout!r}")
 

@@ -115,7 +115,8 @@ class SimNode(Node):
         need = self.config.min_ground_truth_subscribers  # e.g. the recorder and the monitor
         return all(p.get_subscription_count() > 0 for p in self._meas_pubs) and all(
             self.count_publishers(t) > 0 for t in self._cmd_topics) and all(
-            p.get_subscription_count() >= need for p in self._gt_state_pubs)
+            p.get_subscription_count() >= need for p in self._gt_state_pubs) and (
+            self._clock_pub.get_subscription_count() >= self.config.min_clock_subscribers)
 
     def _try_start(self) -> None:
         if self._running or self._done:
@@ -148,7 +149,9 @@ class SimNode(Node):
             for i in range(self.core.n_robots):
                 x = states[i]
                 self._gt_state_pubs[i].publish(cv.state_msg(t_ns, x[:5], x[5:], self.core.u[i]))
-                self._gt_odom_pubs[i].publish(cv.odometry_msg(t_ns, x))
+                # only when someone listens (a recorder, RViz): it is on the lockstep path
+                if self._gt_odom_pubs[i].get_subscription_count() > 0:
+                    self._gt_odom_pubs[i].publish(cv.odometry_msg(t_ns, x))
         if t_ns > 0 and self.core.is_diagnostics_instant(t_ns):
             self._publish_diagnostics("running")
         self._last_send_wall = time.monotonic()

@@ -17,7 +17,9 @@ sim_node:
     initial_states: []        # several plants: 5 values per entry of robot_namespaces, flattened
     robot_namespaces: [""]    # one plant per namespace; [""] = the node's own namespace
     duration: 0.0             # end of the run [s]; 0 = run until stopped
-    resend_timeout: 0.5       # lockstep: re-send the measurement after this long [wall s]
+    resend_timeout: 0.1       # lockstep: re-send the measurement after this long [wall s] (a
+                              # start-up estimate can be lost before ESO and NMPC are matched)
     min_ground_truth_subscribers: 0   # wait for this many matched ground_truth/state subscribers (orchestrator: monitor + recorder), so no run loses its first instants
+    min_clock_subscribers: 0  # wait for this many matched /clock subscriptions (orchestrator: the obstacle node's two and each controller's time source), so t = 0 reaches every sim-time node
     start_timeout: 0.0        # give up if no peers after this long [wall s]; 0 = wait forever
     compile: true             # compile the RK4 integrator to C (cached in .casadi_cache/)

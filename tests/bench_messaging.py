@@ -14,7 +14,7 @@ def run(quick: bool = False) -> dict:
     import rclpy
     from sensor_msgs.msg import JointState
 
-    from ballbot_msgs_py.node_runtime import _make_executor
+    from ballbot_msgs_py.node_runtime import make_executor
     from tests.ros_harness import NodeProcess, wait_until
 
     count = 200 if quick else 2000
@@ -31,9 +31,16 @@ def run(quick: bool = False) -> dict:
 
     pub = node.create_publisher(JointState, "bench/ping", 100)
     node.create_subscription(JointState, "bench/pong", on_pong, 100)
-    executor = _make_executor()
+    executor = make_executor()
     executor.add_node(node)
-    spinner = threading.Thread(target=executor.spin, daemon=True)
+    spinning = threading.Event()
+    spinning.set()
+
+    def spin():   # spin_once: the EventsExecutor's spin() never dispatches (node_runtime)
+        while spinning.is_set():
+            executor.spin_once(timeout_sec=0.05)
+
+    spinner = threading.Thread(target=spin, daemon=True)
     spinner.start()
     try:
         wait_until(lambda: pub.get_subscription_count() > 0 and node.count_publishers("bench/pong") > 0, 20)
@@ -58,6 +65,8 @@ def run(quick: bool = False) -> dict:
             "rtt_max_ms": round(float(rtts.max()), 3),
         }
     finally:
+        spinning.clear()
+        spinner.join(timeout=2.0)
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown()

@@ -16,7 +16,7 @@ import rclpy
 from rclpy.executors import ExternalShutdownException
 from sensor_msgs.msg import JointState
 
-from ballbot_msgs_py.node_runtime import _make_executor, spin_until_shutdown
+from ballbot_msgs_py.node_runtime import make_executor, spin_until_shutdown
 from ballbot_msgs_py.qos import STREAM
 
 
@@ -41,7 +41,7 @@ def main() -> int:
 
     node.create_subscription(JointState, sys.argv[1], on_msg, STREAM)
     node.create_timer(0.001, flush)
-    executor = _make_executor()
+    executor = make_executor()
     executor.add_node(node)
     try:
         spin_until_shutdown(executor)

@@ -12,7 +12,7 @@ import rclpy
 from rclpy.executors import ExternalShutdownException
 from sensor_msgs.msg import JointState
 
-from ballbot_msgs_py.node_runtime import _make_executor, spin_until_shutdown
+from ballbot_msgs_py.node_runtime import make_executor, spin_until_shutdown
 
 
 def main() -> int:
@@ -23,7 +23,7 @@ def main() -> int:
     node = rclpy.create_node("ros_echo")
     pub = node.create_publisher(JointState, sys.argv[2], 100)
     node.create_subscription(JointState, sys.argv[1], pub.publish, 100)
-    executor = _make_executor()
+    executor = make_executor()
     executor.add_node(node)
     try:
         spin_until_shutdown(executor)

@@ -77,7 +77,9 @@ def test_sigkill_of_each_node_is_named_and_the_run_stops(tmp_path, victim):
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             start_new_session=True)
     try:
-        assert _wait_for(lambda: _pids_of("ballbot_control.eso_node"), 120), "never started"
+        log = tmp_path / "out" / "logs" / "sim_node.log"   # the sim starts last
+        assert _wait_for(lambda: log.exists() and "starting at t = 0" in log.read_text(), 120), \
+            "the simulator never started"
         time.sleep(2.0)                                     # mid-run
         assert proc.poll() is None, proc.communicate()
         pids = _pids_of(victim)
