@@ -21,7 +21,8 @@ from ballbot_control.nmpc import Nmpc, NmpcConfig
 from ballbot_sim.dynamics import BallbotModel
 from tests import nmpc_closed_loop as cl
 
-SOLVERS = {"sqp_rti/piqp": dict(solver="sqp_rti", qp_solver="piqp"),
+SOLVERS = {"sqp_rti/hpipm": dict(solver="sqp_rti", qp_solver="hpipm"),     # the default
+           "sqp_rti/piqp": dict(solver="sqp_rti", qp_solver="piqp"),
            "sqp_rti/osqp": dict(solver="sqp_rti", qp_solver="osqp"),
            "ipopt": dict(solver="ipopt")}
 

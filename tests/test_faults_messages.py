@@ -43,8 +43,8 @@ from tests.ros_harness import CONFIG, NodeProcess
 pytestmark = [pytest.mark.faults, pytest.mark.ros]
 NS = 1_000_000_000
 CTRL_NS = 20_000_000
-DURATION = 5.0
-INJECT_FROM, INJECT_TO = 1.5, 4.0           # s of sim time
+DURATION = 8.0
+INJECT_FROM, INJECT_TO = 1.5, 7.0           # s of sim time (the graph runs at RTF ~2: a long window)
 SCENARIO = CONFIG / "scenarios" / "paper_static.yaml"
 MODEL = ["--params-file", str(CONFIG / "model.yaml")]
 

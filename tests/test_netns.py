@@ -146,6 +146,15 @@ def _run_across(pair: NetnsPair, tmp_path: Path, duration: float, controller: st
         own = CONFIG / "nmpc_node.yaml"
         pair.start("c", "nmpc_node", "ballbot_control.nmpc_node",
                    MODEL + (["--params-file", str(own)] if own.exists() else []))
+        # the plant starts once the controller is built and has had time to discover the
+        # peer's plan across the veth (as the orchestrator waits for the plan subscription):
+        # a plant started during the controller's warm-up left it holding at the origin for
+        # the first 4 s of sim time, then chasing the timed path (seen: 21.6 deg of tilt)
+        log = pair.log_dir / "nmpc_node.log"
+        deadline = time.monotonic() + 120.0
+        while time.monotonic() < deadline and not (log.exists() and "NMPC " in log.read_text()):
+            time.sleep(0.1)
+        time.sleep(3.0)
     pair.start("p", "eso_node", "ballbot_control.eso_node",
                MODEL + ["--params-file", str(CONFIG / "eso_node.yaml")])
     sim = pair.start("p", "sim_node", "ballbot_sim.sim_node",
