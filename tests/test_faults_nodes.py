@@ -239,9 +239,8 @@ def test_latency_on_the_measurement_path_realtime(probe, node_processes, tmp_pat
     """Real-time mode with a relay adding ``delay_ms`` between the sim and the ESO, paper_static
     for 8 s: measures the limit (issue 10 item 3: stable, or the limit measured and documented).
 
-    Measured here: the real-time chain itself lags 110-250 ms behind /clock on this 2-core
-    machine, so the robot is not held even at 5 ms of added latency (docs/RELIABILITY.md).
-    What must hold either way: the controller stays up, every torque reaching the plant is
+    Measured here (docs/RELIABILITY.md): held at 5 and 20 ms, 0 stale estimates, 0 fallbacks,
+    clearance 0.018 / 0.013 m. What must hold either way (a slower machine may not hold): the controller stays up, every torque reaching the plant is
     finite and within the limit, and when the plant is lost the controller had reported that it
     was not planning on fresh data (counted fallbacks, stale estimates). When it does hold, it
     must also be collision-free.
