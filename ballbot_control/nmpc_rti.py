@@ -130,6 +130,25 @@ class RtiSolver:
         self.lam_a = np.zeros(self.n_g)
         self.lam_x = np.zeros(pr.nw)
 
+    def _qp_data(self, w, p, x0, xs, x_next, c):
+        """Gradient and bounds of the QP in ``dw`` at the iterate ``w``, in the QP's order."""
+        pr, m = self.problem, self.m
+        g = [xs[0] - x0, (xs[1:] - x_next.T).ravel()]
+        if m:
+            g.append((np.asarray(c).T + w[pr.i_s]).ravel())
+        g.append(pr.tilt_values(w))
+        g = np.concatenate(g)
+        return self.grad(w, p), pr.lbg - g, pr.ubg - g, pr.lbw - w, pr.ubw - w
+
+    def _solve_qp(self, args: dict):
+        """One QP; returns (solution, stats)."""
+        sol = self.qp(**args)
+        return sol, self.qp.stats()
+
+    def _to_problem_order(self, dw_qp: np.ndarray) -> np.ndarray:
+        """The QP's step in the problem's variable order (the same order here)."""
+        return dw_qp
+
     def _hessian(self) -> casadi.DM:
         """The QP's constant Hessian (the cost is quadratic), in the QP's variable order."""
         return casadi.DM(self.problem.hessian)
@@ -212,17 +231,11 @@ class RtiSolver:
             xs = w[pr.ix]                       # (N+1, 10)
             us = w[pr.iu]                       # (N, 3)
             x_next, c, a = self.stages(xs[:n].T, us.T, d, slots)
-            g = [xs[0] - x0, (xs[1:] - np.asarray(x_next).T).ravel()]
-            if m:
-                g.append((np.asarray(c).T + w[pr.i_s]).ravel())
-            g.append(pr.tilt_values(w))
-            g = np.concatenate(g)
-            grad = self.grad(w, p)
-            sol = self.qp(h=self.h, g=grad, a=a, lba=pr.lbg - g, uba=pr.ubg - g,
-                          lbx=pr.lbw - w, ubx=pr.ubw - w, x0=np.zeros(pr.nw),
-                          lam_a0=self.lam_a, lam_x0=self.lam_x)
-            stats = self.qp.stats()
-            dw = np.asarray(sol["x"]).ravel()
+            grad, lba, uba, lbx, ubx = self._qp_data(w, p, x0, xs, np.asarray(x_next), c)
+            sol, stats = self._solve_qp(dict(
+                h=self.h, g=grad, a=a, lba=lba, uba=uba, lbx=lbx, ubx=ubx,
+                x0=np.zeros(pr.nw), lam_a0=self.lam_a, lam_x0=self.lam_x))
+            dw = self._to_problem_order(np.asarray(sol["x"]).ravel())
             done += 1
             if not stats.get("success", False) or not np.all(np.isfinite(dw)):
                 ok, status = False, f"qp failed: {stats.get('return_status', 'unknown')}"

@@ -25,7 +25,7 @@ from __future__ import annotations
 import casadi
 import numpy as np
 
-from ballbot_control.nmpc_rti import N_Q, N_U, N_X, RtiSolver
+from ballbot_control.nmpc_rti import N_U, N_X, RtiSolver
 
 #: the (angle index, slack sign) of the four tilt rows per stage, as in OcpProblem.tilt_rows
 TILT_ROWS = ((2, -1.0), (2, 1.0), (3, -1.0), (3, 1.0))
@@ -130,57 +130,36 @@ class StagedRtiSolver(RtiSolver):
             opts["hpipm"] = {"iter_max": 100, "mode": "speed"}
         return opts
 
-    def solve(self, w0, p, first: bool):
+    def _qp_data(self, w, p, x0, xs, x_next, c):
         pr, n, m = self.problem, self.n, self.m
-        w = np.array(w0, dtype=float)
-        iters = self.initial_iterations if first else self.iterations
-        ok, status = iters > 0, "no iterations" if iters <= 0 else "ok"
-        done = 0
-        x0 = p[0:N_X]
-        d = p[N_X:N_X + N_Q]
-        slots = p[N_X + N_Q + N_X * (n + 1):]
+        gap = xs[1:] - x_next.T                                    # (N, 10): x_{k+1} - F_k
+        lba = np.empty(self.n_g)
+        uba = np.empty(self.n_g)
+        lba[self.gap_rows] = uba[self.gap_rows] = gap.ravel()
+        if m:
+            cbf_val = (np.asarray(c).T + w[pr.i_s]).ravel()        # (N m,), stage-major
+            lba[self.cbf_rows_qp] = -cbf_val
+            uba[self.cbf_rows_qp] = np.inf
+        tilt_val = pr.tilt_values(w).reshape(n, 4)
+        shift = gap[:, [a for a, _ in TILT_ROWS]]                  # dx_{k+1} = ... - gap_k
+        lba[self.tilt_rows_qp] = (pr.tilt_lb.reshape(n, 4) - tilt_val + shift).ravel()
+        uba[self.tilt_rows_qp] = (pr.tilt_ub.reshape(n, 4) - tilt_val + shift).ravel()
         vo = self.var_order
-        tilt_lb = pr.tilt_lb.reshape(n, 4)
-        tilt_ub = pr.tilt_ub.reshape(n, 4)
-        angles = [a for a, _ in TILT_ROWS]
-        for _ in range(iters):
-            xs = w[pr.ix]
-            us = w[pr.iu]
-            x_next, c, a = self.stages(xs[:n].T, us.T, d, slots)
-            gap = xs[1:] - np.asarray(x_next).T                    # (N, 10): x_{k+1} - F_k
-            lba = np.empty(self.n_g)
-            uba = np.empty(self.n_g)
-            lba[self.gap_rows] = uba[self.gap_rows] = gap.ravel()
-            if m:
-                cbf_val = (np.asarray(c).T + w[pr.i_s]).ravel()    # (N m,), stage-major
-                lba[self.cbf_rows_qp] = -cbf_val
-                uba[self.cbf_rows_qp] = np.inf
-            tilt_val = pr.tilt_values(w).reshape(n, 4)
-            shift = gap[:, angles]                                 # dx_{k+1} = ... - gap_k
-            lba[self.tilt_rows_qp] = (tilt_lb - tilt_val + shift).ravel()
-            uba[self.tilt_rows_qp] = (tilt_ub - tilt_val + shift).ravel()
-            lbx = (pr.lbw - w)[vo]
-            ubx = (pr.ubw - w)[vo]
-            lbx[:N_X] = ubx[:N_X] = x0 - xs[0]                     # x_0 is fixed
-            grad = np.asarray(self.grad(w, p)).ravel()[vo]
-            args = dict(h=self.h, g=grad, a=a, lba=lba, uba=uba, lbx=lbx, ubx=ubx,
-                        x0=np.zeros(pr.nw), lam_a0=self.lam_a, lam_x0=self.lam_x)
-            sol = self.qp(**args)
-            stats = self.qp.stats()
-            dw_qp = np.asarray(sol["x"]).ravel()
-            if not stats.get("success", False) or not np.all(np.isfinite(dw_qp)):
-                self.backup_solves += 1
-                args["lam_a0"], args["lam_x0"] = np.zeros(self.n_g), np.zeros(pr.nw)
-                sol = self.backup_qp(**args)
-                stats = self.backup_qp.stats()
-                dw_qp = np.asarray(sol["x"]).ravel()
-            done += 1
-            if not stats.get("success", False) or not np.all(np.isfinite(dw_qp)):
-                ok, status = False, f"qp failed: {stats.get('return_status', 'unknown')}"
-                break
-            w = w + dw_qp[self.var_pos]
-            self.lam_a = np.asarray(sol["lam_a"]).ravel()
-            self.lam_x = np.asarray(sol["lam_x"]).ravel()
-            if first and np.max(np.abs(dw_qp)) < 1e-7:
-                break
-        return w, ok, status, done
+        lbx = (pr.lbw - w)[vo]
+        ubx = (pr.ubw - w)[vo]
+        lbx[:N_X] = ubx[:N_X] = x0 - xs[0]                         # x_0 is fixed
+        grad = np.asarray(self.grad(w, p)).ravel()[vo]
+        return grad, lba, uba, lbx, ubx
+
+    def _solve_qp(self, args: dict):
+        sol = self.qp(**args)
+        stats = self.qp.stats()
+        if not stats.get("success", False) or not np.all(np.isfinite(np.asarray(sol["x"]))):
+            self.backup_solves += 1
+            args = dict(args, lam_a0=np.zeros(self.n_g), lam_x0=np.zeros(self.problem.nw))
+            sol = self.backup_qp(**args)
+            stats = self.backup_qp.stats()
+        return sol, stats
+
+    def _to_problem_order(self, dw_qp: np.ndarray) -> np.ndarray:
+        return dw_qp[self.var_pos]
