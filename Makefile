@@ -15,11 +15,16 @@ system-deps:
 	@command -v ip >/dev/null 2>&1 || { [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1 \
 	  && (apt-get update -qq && apt-get install -y -qq iproute2 >/dev/null) || echo "note: iproute2 missing"; }
 
-$(STAMP): requirements.txt pyproject.toml
+PACKAGES := ballbot_msgs_py ballbot_sim ballbot_control ballbot_obstacles
+
+# Each ROS package is installed editable (its console scripts land in .venv/bin), the way
+# `colcon build --symlink-install` links a workspace.
+$(STAMP): requirements.txt $(foreach p,$(PACKAGES),$(p)/setup.py)
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -r requirements.txt
-	$(PY) -m pip install --quiet --no-deps -e .
+	$(PY) -m pip uninstall --quiet -y ballbot 2>/dev/null || true
+	$(foreach p,$(PACKAGES),$(PY) -m pip install --quiet --no-deps --config-settings editable_mode=compat -e ./$(p) &&) true
 	@touch $(STAMP)
 
 test: $(STAMP) system-deps

@@ -72,7 +72,7 @@ def make_message(type_name: str, index: int, size: int = 5):
 
 
 def _class(type_name: str):
-    from ballbot_msgs_py.ros_types import import_message_class
+    from ballbot_msgs_py.bag.ros_types import import_message_class
     cls = import_message_class(type_name)
     if cls is None:
         raise SystemExit(f"bag_graph: type {type_name} not installed")

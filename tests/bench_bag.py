@@ -25,7 +25,7 @@ def bench_writer(n: int, size: int) -> dict:
     from rclpy.serialization import serialize_message
     from sensor_msgs.msg import JointState
 
-    from ballbot_msgs_py.bag_writer import BagWriter
+    from ballbot_msgs_py.bag.writer import BagWriter
 
     data = serialize_message(JointState(name=["x", "y", "phi_x", "phi_y", "phi_z"][: min(5, size)],
                                         position=[1.0] * size))
@@ -44,7 +44,7 @@ def bench_writer(n: int, size: int) -> dict:
 
 def bench_recorder(rate: float, seconds: float, size: int, topics: int = 1) -> dict:
     """Record ``topics`` topics each at ``rate`` Hz for ``seconds`` with ``size``-float messages."""
-    from ballbot_msgs_py.bag_reader import BagReader
+    from ballbot_msgs_py.bag.reader import BagReader
 
     work = Path(tempfile.mkdtemp(prefix="bench_rec_"))
     bag = work / "bag"
@@ -88,7 +88,7 @@ def bench_recorder(rate: float, seconds: float, size: int, topics: int = 1) -> d
 
 
 def _message_bytes(bag: Path, topic: str) -> int:
-    from ballbot_msgs_py.bag_reader import BagReader
+    from ballbot_msgs_py.bag.reader import BagReader
     for msg in BagReader(bag).messages(topics=[topic]):
         return len(msg.data)
     return 0

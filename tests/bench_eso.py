@@ -14,8 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
-from ballbot_control.eso import EsoConfig, ExtendedStateObserver
-from ballbot_sim.codegen_cache import compiled
+from ballbot_control.eso.observer import EsoConfig, ExtendedStateObserver
+from ballbot_msgs_py.codegen_cache import compiled
 from ballbot_sim.dynamics import BallbotModel, ModelParams, paper_disturbance
 
 PLANT_STEP = 0.001

@@ -17,7 +17,7 @@ import time
 
 import numpy as np
 
-from ballbot_control.nmpc import Nmpc, NmpcConfig
+from ballbot_control.nmpc.controller import Nmpc, NmpcConfig
 from ballbot_sim.dynamics import BallbotModel
 from tests import nmpc_closed_loop as cl
 

@@ -24,7 +24,7 @@ SCENARIO = CONFIG / "scenarios" / "many_obstacles_200.yaml"
 def _core_timing(n_iter: int) -> dict:
     from ballbot_obstacles.fast_markers import TemplateEncoder
     from ballbot_obstacles.prediction import EstimatorConfig
-    from ballbot_obstacles.scenario import load_scenario
+    from ballbot_msgs_py.scenario import load_scenario
     from ballbot_obstacles.world import ObstacleWorld, WorldConfig
 
     pos, vel, rad = load_scenario(SCENARIO).obstacle_arrays()

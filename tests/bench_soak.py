@@ -89,7 +89,7 @@ def run(quick: bool = False) -> dict:
     summary = json.loads(summary_path.read_text()) if summary_path.exists() else {}
     growth = {n: 100.0 * (end_rss[n] - start_rss[n]) / start_rss[n]
               for n in start_rss if n in end_rss}
-    from ballbot_msgs_py.bag_reader import BagReader
+    from ballbot_msgs_py.bag.reader import BagReader
     try:
         messages = BagReader(work / "bag").info.message_count
     except Exception:  # noqa: BLE001 - a figure, not a test

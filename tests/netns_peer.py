@@ -3,7 +3,7 @@
 ``python -m tests.netns_peer SCENARIO.yaml OUT.json --duration S [--lqr]``
 
 Publishes the scenario's plan (latched) and the scenario text through the orchestrator's own
-:class:`~ballbot_msgs_py.run_monitor.RunMonitor`, records ground truth, estimates and diagnostics
+:class:`~ballbot_msgs_py.orchestrator.run_monitor.RunMonitor`, records ground truth, estimates and diagnostics
 until the ground truth reaches ``duration`` (or ``--timeout`` wall seconds pass), then writes the
 orchestrator's ``summary.json`` metrics to OUT.json, plus ``truth_samples`` and ``all_finite``.
 With ``--lqr`` it also answers every estimate on the 20 ms grid with a discrete LQR (u = -K x_hat),
@@ -37,9 +37,9 @@ def main(argv: list[str] | None = None) -> int:
     from ballbot_msgs_py import conversions as cv
     from ballbot_msgs_py import topics
     from ballbot_msgs_py.qos import STREAM
-    from ballbot_msgs_py.run_metrics import build_summary
-    from ballbot_msgs_py.run_monitor import RunMonitor
-    from ballbot_obstacles.scenario import load_scenario
+    from ballbot_msgs_py.analysis.run_metrics import build_summary
+    from ballbot_msgs_py.orchestrator.run_monitor import RunMonitor
+    from ballbot_msgs_py.scenario import load_scenario
 
     scenario = load_scenario(args.scenario)
     rclpy.init()

@@ -10,10 +10,10 @@ import time
 
 import numpy as np
 
-from ballbot_control.nmpc import Nmpc, NmpcConfig, StateEstimate
-from ballbot_control.reference import from_waypoints
+from ballbot_control.nmpc.controller import Nmpc, NmpcConfig, StateEstimate
+from ballbot_control.reference.trajectory import from_waypoints
 from ballbot_msgs_py.obstacle_markers import ObstacleEstimate
-from ballbot_sim.codegen_cache import compiled
+from ballbot_msgs_py.codegen_cache import compiled
 from ballbot_sim.dynamics import BallbotModel
 
 CONTROL_NS = 20_000_000
@@ -71,7 +71,7 @@ def scenario(name: str):
     """(x0, reference, obstacles, duration) of a paper scenario file."""
     from pathlib import Path
 
-    from ballbot_obstacles.scenario import load_scenario
+    from ballbot_msgs_py.scenario import load_scenario
     sc = load_scenario(Path(__file__).resolve().parent.parent / "config" / "scenarios"
                        / f"{name}.yaml")
     x0 = np.zeros(10)

@@ -1,4 +1,4 @@
-"""Test helper node: hosts :class:`ballbot_control.reference_inputs.ReferenceInputs` on its own.
+"""Test helper node: hosts :class:`ballbot_control.reference.inputs.ReferenceInputs` on its own.
 
 Every 20 ms of wall time it asks for the reference at "now" for a fixed estimate
 (``q = [0.5, -0.5, 0, 0, 0]``) and publishes it on ``reference_probe`` as a nav_msgs/Path: header
@@ -17,7 +17,7 @@ from nav_msgs.msg import Path
 from geometry_msgs.msg import PoseStamped
 from rclpy.node import Node
 
-from ballbot_control.reference_inputs import ReferenceInputs, ReferenceInputsConfig
+from ballbot_control.reference.inputs import ReferenceInputs, ReferenceInputsConfig
 from ballbot_msgs_py.node_runtime import run_node
 from ballbot_msgs_py.qos import STREAM
 

@@ -16,11 +16,11 @@ import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from ballbot_msgs_py import bag_qos
-from ballbot_msgs_py.bag_reader import BagReader, format_info
-from ballbot_msgs_py.bag_writer import BagWriter
+from ballbot_msgs_py.bag import offered_qos as bag_qos
+from ballbot_msgs_py.bag.reader import BagReader, format_info
+from ballbot_msgs_py.bag.writer import BagWriter
 from ballbot_msgs_py.errors import BagError
-from ballbot_msgs_py.msg_definitions import (DELIMITER, find_definition_file, message_definition,
+from ballbot_msgs_py.bag.msg_definitions import (DELIMITER, find_definition_file, message_definition,
                                              type_hash)
 from tests.bag_checks import (REAL_BAGS, check_bag_independently, decode_with_mcap_ros2,
                               mcap_file_of)

@@ -14,8 +14,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from ballbot_msgs_py import bag_qos
-from ballbot_msgs_py.bag_reader import BagReader
+from ballbot_msgs_py.bag import offered_qos as bag_qos
+from ballbot_msgs_py.bag.reader import BagReader
 from tests.bag_checks import REAL_BAGS, mcap_summary_counts
 from tests.ros_harness import NodeProcess, wait_until
 

@@ -16,8 +16,8 @@ from pathlib import Path
 
 import pytest
 
-from ballbot_msgs_py.bag_reader import BagReader
-from ballbot_msgs_py.msg_definitions import type_hash
+from ballbot_msgs_py.bag.reader import BagReader
+from ballbot_msgs_py.bag.msg_definitions import type_hash
 from tests.bag_checks import check_bag_independently, mcap_file_of
 from tests.ros_harness import NodeProcess, wait_until
 
@@ -65,7 +65,7 @@ def _indexes(bag: Path, topic: str) -> list[int]:
     """The index each recorded message carries (tests/bag_graph.py), in log-time order."""
     from rclpy.serialization import deserialize_message
 
-    from ballbot_msgs_py.ros_types import import_message_class
+    from ballbot_msgs_py.bag.ros_types import import_message_class
 
     reader = BagReader(bag)
     cls = import_message_class(reader.info.topic(topic).type)
@@ -252,7 +252,7 @@ def test_recorder_class_in_process(tmp_path, node_processes):
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
-    from ballbot_msgs_py.bag_recorder import BagRecorder, RecorderOptions
+    from ballbot_msgs_py.bag.recorder import BagRecorder, RecorderOptions
 
     context = rclpy.Context()
     rclpy.init(context=context)
@@ -286,7 +286,7 @@ def test_player_paces_by_log_time_and_rate(tmp_path):
 
     import rclpy
 
-    from ballbot_msgs_py.bag_player import BagPlayer, PlayerOptions
+    from ballbot_msgs_py.bag.player import BagPlayer, PlayerOptions
     from tests.test_bag_format import write_bag
 
     write_bag(tmp_path / "bag", n=600)   # 1 ms spacing: 0.6 s

@@ -8,8 +8,8 @@ import casadi
 import numpy as np
 import pytest
 
-from ballbot_control import cbf
-from ballbot_control.reference import HoldPosition, TimedPath, from_waypoints
+from ballbot_control.nmpc import cbf
+from ballbot_control.reference.trajectory import HoldPosition, TimedPath, from_waypoints
 
 
 def test_gamma_matches_exponential_decay():
@@ -76,7 +76,7 @@ def test_timed_path_interpolates_and_holds():
 
 
 def test_waypoint_path_matches_scenario_reference():
-    from ballbot_obstacles.scenario import WaypointReference
+    from ballbot_msgs_py.scenario import WaypointReference
     ref = WaypointReference(((0.0, 0.0), (3.0, 3.0), (3.0, 4.0)), 0.3536)
     path = from_waypoints(ref.waypoints, ref.speed)
     t = np.linspace(-1.0, 20.0, 101)

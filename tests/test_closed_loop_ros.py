@@ -9,7 +9,7 @@ import sys
 import numpy as np
 import pytest
 
-from ballbot_msgs_py.run_data import read_run
+from ballbot_msgs_py.analysis.run_data import read_run
 from tests.ros_harness import REPO
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]

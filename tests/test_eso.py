@@ -15,9 +15,9 @@ import scipy.integrate
 import scipy.signal
 
 from ballbot_control.errors import ConfigError, InputError
-from ballbot_control.eso import EsoConfig, ExtendedStateObserver, discretize
-from ballbot_control.eso_sync import Arrival, CommandPairing, PairingConfig
-from ballbot_sim.codegen_cache import compiled
+from ballbot_control.eso.observer import EsoConfig, ExtendedStateObserver, discretize
+from ballbot_control.eso.sync import Arrival, CommandPairing, PairingConfig
+from ballbot_msgs_py.codegen_cache import compiled
 from ballbot_sim.dynamics import BallbotModel, ModelParams
 from tests.bench_eso import closed_loop
 

@@ -24,7 +24,7 @@ from nav_msgs.msg import Odometry  # noqa: E402
 from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 
-from ballbot_control.eso import EsoConfig, ExtendedStateObserver  # noqa: E402
+from ballbot_control.eso.observer import EsoConfig, ExtendedStateObserver  # noqa: E402
 from ballbot_msgs_py import topics  # noqa: E402
 from ballbot_sim.dynamics import BallbotModel  # noqa: E402
 

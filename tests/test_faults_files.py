@@ -19,9 +19,9 @@ import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from ballbot_msgs_py.bag_reader import BagReader
+from ballbot_msgs_py.bag.reader import BagReader
 from ballbot_msgs_py.errors import BagError, BallbotError, ConfigError
-from ballbot_obstacles.scenario import load_scenario, scenario_from_mapping
+from ballbot_msgs_py.scenario import load_scenario, scenario_from_mapping
 from tests.bag_checks import mcap_file_of
 from tests.test_bag_format import write_bag
 

@@ -371,8 +371,8 @@ def test_controller_drops_bad_estimates_obstacles_and_paths(probe, node_processe
                         "-p", f"scenario_file:={SCENARIO}"], tmp_path)
     node_processes += [nmpc, eso, obst]
     # the scenario's plan, as the orchestrator publishes it
-    from ballbot_msgs_py.run_monitor import plan_samples
-    from ballbot_obstacles.scenario import load_scenario
+    from ballbot_msgs_py.orchestrator.run_monitor import plan_samples
+    from ballbot_msgs_py.scenario import load_scenario
     times, pts = plan_samples(load_scenario(SCENARIO).robot_specs[0].reference)
     p.plan_pub.publish(cv.path_msg([int(round(t * NS)) for t in times], pts))
     sim = NodeProcess("ballbot_sim.sim_node", MODEL + [

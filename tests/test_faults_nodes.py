@@ -113,8 +113,8 @@ def test_sigkill_of_each_node_is_named_and_the_run_stops(tmp_path, victim):
 def _start_graph(tmp_path, probe_node: Probe, scenario: Path, duration: float, mode: str = "lockstep",
                  nmpc_args=(), eso_args=(), sim_args=(), with_obstacles=True) -> dict:
     from ballbot_msgs_py import conversions as cv
-    from ballbot_msgs_py.run_monitor import plan_samples
-    from ballbot_obstacles.scenario import load_scenario
+    from ballbot_msgs_py.orchestrator.run_monitor import plan_samples
+    from ballbot_msgs_py.scenario import load_scenario
     procs = {}
     own = CONFIG / "nmpc_node.yaml"
     procs["nmpc"] = NodeProcess("ballbot_control.nmpc_node", MODEL + ["--params-file", str(own),
@@ -191,7 +191,7 @@ def test_obstacle_node_loss_brakes_and_holds_with_the_last_obstacles(probe, node
     # the robot next to the first obstacle; measured mean speeds 5 s after the loss ranged from
     # 0.00 to 0.31 m/s (0.35-0.38 m/s before). So only detection, safety and the report are
     # required here, and the speeds are recorded.
-    from ballbot_obstacles.scenario import load_scenario
+    from ballbot_msgs_py.scenario import load_scenario
     centres, _, radii = load_scenario(PAPER_STATIC).obstacle_arrays()[:3]
     xy = np.array([t[1][:2] for t in truth_sorted])
     clearance = min(float((np.linalg.norm(xy - centres[i], axis=1) - radii[i]).min())
@@ -271,7 +271,7 @@ def test_latency_on_the_measurement_path_realtime(probe, node_processes, tmp_pat
                "sim_end_s": truth[-1][0] / NS if truth else 0.0}
     if code == 0:
         check_truth(p, 8 * NS)
-        from ballbot_obstacles.scenario import load_scenario
+        from ballbot_msgs_py.scenario import load_scenario
         obstacles = load_scenario(PAPER_STATIC).obstacle_arrays()
         xy = np.array([t[1][:2] for t in truth])
         clearance = min(float((np.linalg.norm(xy - obstacles[0][i], axis=1)

@@ -9,8 +9,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ballbot_control.nmpc import Nmpc, NmpcConfig, StateEstimate
-from ballbot_control.reference import HoldPosition, from_waypoints
+from ballbot_control.nmpc.controller import Nmpc, NmpcConfig, StateEstimate
+from ballbot_control.reference.trajectory import HoldPosition, from_waypoints
 from ballbot_msgs_py.errors import ConfigError
 from ballbot_sim.dynamics import BallbotModel
 from tests import nmpc_closed_loop as cl

@@ -22,9 +22,9 @@ from nav_msgs.msg import Path  # noqa: E402
 from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 
-from ballbot_control.nmpc import Nmpc, StateEstimate  # noqa: E402
+from ballbot_control.nmpc.controller import Nmpc, StateEstimate  # noqa: E402
 from ballbot_control.nmpc_node import NmpcNodeConfig  # noqa: E402
-from ballbot_control.reference import HoldPosition  # noqa: E402
+from ballbot_control.reference.trajectory import HoldPosition  # noqa: E402
 from ballbot_msgs_py import topics  # noqa: E402
 from ballbot_msgs_py.conversions import state_msg  # noqa: E402
 from ballbot_sim.dynamics import BallbotModel  # noqa: E402

@@ -22,7 +22,7 @@ from rosgraph_msgs.msg import Clock  # noqa: E402
 from visualization_msgs.msg import Marker, MarkerArray  # noqa: E402
 
 from ballbot_msgs_py.obstacle_markers import decode  # noqa: E402
-from ballbot_obstacles.scenario import load_scenario  # noqa: E402
+from ballbot_msgs_py.scenario import load_scenario  # noqa: E402
 from tests.ros_harness import CONFIG  # noqa: E402
 
 pytestmark = pytest.mark.ros

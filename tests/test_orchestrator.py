@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from ballbot_msgs_py.supervisor import Supervisor, describe_exit, wait_any
+from ballbot_msgs_py.orchestrator.supervisor import Supervisor, describe_exit, wait_any
 from tests.ros_harness import REPO
 
 ORCH = [sys.executable, str(REPO / "orchestrate.py")]

@@ -34,7 +34,7 @@ from geometry_msgs.msg import PoseStamped, Twist, TwistStamped, Vector3  # noqa:
 from nav_msgs.msg import Odometry, Path  # noqa: E402
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 
-from ballbot_obstacles.scenario import load_scenario  # noqa: E402
+from ballbot_msgs_py.scenario import load_scenario  # noqa: E402
 from tests.reference_host import PROBE_OFFSETS, Q_HAT  # noqa: E402
 
 pytestmark = pytest.mark.ros

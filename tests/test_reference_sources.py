@@ -1,4 +1,4 @@
-"""Pure tests of ballbot_control.reference_sources against hand-computed references."""
+"""Pure tests of ballbot_control.reference.sources against hand-computed references."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy.integrate import quad
 
-from ballbot_control.reference_sources import (GOAL, HOLD, PATH, STOP, VELOCITY, ReferenceManager,
+from ballbot_control.reference.sources import (GOAL, HOLD, PATH, STOP, VELOCITY, ReferenceManager,
                                                ReferenceSourcesConfig)
 from ballbot_msgs_py.config import from_mapping
 from ballbot_msgs_py.errors import ConfigError

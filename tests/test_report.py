@@ -15,8 +15,8 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 from ballbot_msgs_py.obstacle_markers import ObstacleEstimate, encode
-from ballbot_msgs_py.run_monitor import make_path, plan_samples
-from ballbot_obstacles.scenario import scenario_from_mapping
+from ballbot_msgs_py.orchestrator.run_monitor import make_path, plan_samples
+from ballbot_msgs_py.scenario import scenario_from_mapping
 from tests.ros_harness import REPO
 
 SCENARIO = """\

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from ballbot_msgs_py import run_metrics as rm
-from ballbot_obstacles.scenario import scenario_from_mapping
+from ballbot_msgs_py.analysis import run_metrics as rm
+from ballbot_msgs_py.scenario import scenario_from_mapping
 
 
 def _scenario(obstacles, robot_radius=0.0, waypoints=((0.0, 0.0), (3.0, 0.0)), speed=1.0,

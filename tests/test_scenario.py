@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from ballbot_msgs_py.errors import ConfigError
-from ballbot_obstacles.scenario import load_scenario
+from ballbot_msgs_py.scenario import load_scenario
 from tests.ros_harness import CONFIG, REPO
 
 SCENARIOS = sorted((CONFIG / "scenarios").glob("*.yaml"))
@@ -80,7 +80,7 @@ def _run(*args):
 def test_command_lines_refuse_bad_files_with_one_line(case, tmp_path):
     path = tmp_path / f"{case}.yaml"
     path.write_text(BAD[case][0])
-    for args in (("ballbot_obstacles.scenario", str(path)),
+    for args in (("ballbot_msgs_py.scenario", str(path)),
                  ("ballbot_obstacles.obstacles_node", "-p", f"scenario_file:={path}")):
         proc = _run(*args)
         assert proc.returncode == 2, proc.stderr
@@ -89,7 +89,7 @@ def test_command_lines_refuse_bad_files_with_one_line(case, tmp_path):
 
 
 def test_scenario_command_summarizes_a_good_file():
-    proc = _run("ballbot_obstacles.scenario", str(CONFIG / "scenarios" / "paper_moving.yaml"))
+    proc = _run("ballbot_msgs_py.scenario", str(CONFIG / "scenarios" / "paper_moving.yaml"))
     assert proc.returncode == 0 and "2 obstacles (2 moving)" in proc.stdout
 
 
@@ -102,7 +102,7 @@ def test_reference_follows_waypoints_at_constant_speed():
     np.testing.assert_allclose(ref.positions(t), [[0, 0], [0, 0], [s, s], [3, 3], [3, 3]],
                                atol=1e-12)
     # several waypoints, including a repeated one: arc length = speed * t exactly
-    from ballbot_obstacles.scenario import WaypointReference
+    from ballbot_msgs_py.scenario import WaypointReference
     ref = WaypointReference(((0.0, 0.0), (1.0, 0.0), (1.0, 0.0), (1.0, 2.0)), 0.5)
     np.testing.assert_allclose(ref.positions([1.0, 2.0, 4.0, 6.0, 9.0]),
                                [[0.5, 0], [1, 0], [1, 1], [1, 2], [1, 2]], atol=1e-12)

@@ -1,0 +1,281 @@
+"""eso_node: Extended State Observer (eq. 13) from measurements and the torques in force.
+
+Subscribes ``ballbot/measurement`` (sensor_msgs/JointState, position = q) and
+``ballbot/wheel_torque_cmd`` (JointState, effort = wheel torques, stamp = control instant).
+Publishes ``ballbot/estimate`` (JointState: position = q_hat_1, velocity = q_hat_2,
+effort = q_hat_3, the total disturbance in generalized accelerations), ``ballbot/odom``
+(nav_msgs/Odometry, the ground truth's conventions) and ``/diagnostics``.
+
+Timing uses message stamps (sim time) only, never the wall clock, so a lockstep run is
+reproducible: each measurement is paired with the command of the largest stamp strictly below
+its own, and in lockstep mode held until the command of the last control instant before it has
+arrived (see :mod:`ballbot_control.eso.sync`). A measurement repeating the last stamp is a
+lockstep resend: the estimate for it is published again. Out-of-order, malformed or non-finite
+messages are dropped with a rate-limited warning.
+
+Usage::
+
+    python -m ballbot_control.eso_node --params-file config/model.yaml \\
+        --params-file config/eso_node.yaml [-p mode:=realtime] [--ros-args -r __ns:=/robot1]
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+
+import numpy as np
+
+from ballbot_control.eso.observer import HOLDS, EsoConfig, ExtendedStateObserver
+from ballbot_control.eso.sync import Arrival, CommandPairing, PairingConfig
+from ballbot_control.errors import InputError
+from ballbot_msgs_py import topics
+from ballbot_msgs_py.config import require, to_flat_dict
+from ballbot_msgs_py.conversions import (MessageError, diagnostic_array, diagnostic_status,
+                                         odometry_msg, parse_measurement, parse_torque_cmd,
+                                         state_msg)
+from ballbot_msgs_py.node_runtime import run_node
+from ballbot_msgs_py.qos import DIAGNOSTICS, STREAM
+from ballbot_sim.dynamics import BallbotModel, ModelParams
+from diagnostic_msgs.msg import DiagnosticArray
+from nav_msgs.msg import Odometry
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+
+NODE_NAME = "eso_node"
+NS = 1_000_000_000
+#: A measurement more than this ahead of the newest one is refused (sim time advances in steps of
+#: one measurement period; a stamp far ahead would make every later real measurement "old").
+MAX_MEASUREMENT_JUMP_NS = NS
+
+
+@dataclasses.dataclass(frozen=True)
+class EsoNodeConfig:
+    """Parameters of eso_node (config/eso_node.yaml; the model from config/model.yaml).
+
+    Rates in Hz, times in s, torques in N m. ``estimate_rate = 0`` publishes an estimate for every
+    measurement; otherwise its period must be a multiple of the measurement period and divide the
+    control period (the controller needs an estimate at every control instant).
+    """
+
+    model: ModelParams = dataclasses.field(default_factory=ModelParams)
+    alpha_1: float = 4.1
+    alpha_2: float = 8.1
+    alpha_3: float = 1.5
+    epsilon: float = 0.01
+    measurement_hold: str = "foh"
+    measurement_rate: float = 200.0
+    control_rate: float = 50.0
+    estimate_rate: float = 0.0
+    mode: str = "lockstep"
+    torque_limit: float = 10.0
+    max_pending: int = 2000
+    compile_model: bool = True
+    diagnostics_period: float = 1.0
+
+    def __post_init__(self) -> None:
+        require(self.measurement_hold in HOLDS, "measurement_hold",
+                f"must be one of {', '.join(HOLDS)}, got {self.measurement_hold!r}")
+        for name in ("measurement_rate", "control_rate"):
+            value = getattr(self, name)
+            require(0.0 < value <= 1e6, name, f"must be in (0, 1e6] Hz, got {value}")
+        require(self.estimate_rate >= 0.0, "estimate_rate", f"must be >= 0 Hz, got {self.estimate_rate}")
+        meas, ctrl = self.measurement_period_ns, self.control_period_ns
+        require(ctrl % meas == 0, "control_rate",
+                f"control period {ctrl} ns must be a multiple of the measurement period {meas} ns")
+        est = self.estimate_period_ns
+        require(est % meas == 0 and ctrl % est == 0, "estimate_rate",
+                f"estimate period {est} ns must be a multiple of the measurement period {meas} ns "
+                f"and divide the control period {ctrl} ns")
+        require(self.diagnostics_period > 0.0, "diagnostics_period",
+                f"must be > 0 s, got {self.diagnostics_period}")
+        self.eso_config()
+        self.pairing_config()
+
+    @property
+    def measurement_period_ns(self) -> int:
+        return int(round(NS / self.measurement_rate))
+
+    @property
+    def control_period_ns(self) -> int:
+        return int(round(NS / self.control_rate))
+
+    @property
+    def estimate_period_ns(self) -> int:
+        if self.estimate_rate == 0.0:
+            return self.measurement_period_ns
+        return int(round(NS / self.estimate_rate))
+
+    def eso_config(self) -> EsoConfig:
+        return EsoConfig(alpha_1=self.alpha_1, alpha_2=self.alpha_2, alpha_3=self.alpha_3,
+                         epsilon=self.epsilon, sample_period=self.measurement_period_ns / NS,
+                         measurement_hold=self.measurement_hold)
+
+    def pairing_config(self) -> PairingConfig:
+        return PairingConfig(control_period_ns=self.control_period_ns, mode=self.mode,
+                             torque_limit=self.torque_limit, max_pending=self.max_pending)
+
+
+class EsoNode(Node):
+    """The ROS side of :class:`~ballbot_control.eso.observer.ExtendedStateObserver`."""
+
+    def __init__(self, config: EsoNodeConfig):
+        super().__init__(NODE_NAME)
+        self.config = config
+        self._declare_read_only(config)
+        self.model = BallbotModel(config.model)
+        self.eso = ExtendedStateObserver(self.model, config.eso_config(),
+                                         compile_functions=config.compile_model)
+        self.pairing = CommandPairing(config.pairing_config())
+        self._est_period = config.estimate_period_ns
+        self._diag_period = int(round(config.diagnostics_period * NS))
+        self._next_diag_ns: int | None = None
+        self._last_bucket: int | None = None
+        self._last_published: tuple[int, JointState, Odometry | None] | None = None
+        self.counts = {"processed": 0, "published": 0, "resent": 0, "dropped_measurements": 0,
+                       "dropped_commands": 0, "uneven_periods": 0}
+        self._residual_sq = 0.0
+        self._residual_n = 0
+        self._newest_measurement_ns: int | None = None
+
+        self.estimate_pub = self.create_publisher(JointState, topics.ESTIMATE, STREAM)
+        self.odom_pub = self.create_publisher(Odometry, topics.ODOM, STREAM)
+        self.diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, DIAGNOSTICS)
+        self.create_subscription(JointState, topics.WHEEL_TORQUE_CMD, self._on_command, STREAM)
+        self.create_subscription(JointState, topics.MEASUREMENT, self._on_measurement, STREAM)
+        poles = ", ".join(f"{complex(p):.1f}" for p in config.eso_config().poles())
+        self.get_logger().info(
+            f"ESO poles [{poles}] rad/s, {config.measurement_rate:g} Hz measurements "
+            f"({config.measurement_hold}), control {config.control_rate:g} Hz, {config.mode}")
+
+    def _declare_read_only(self, config: EsoNodeConfig) -> None:
+        descriptor = ParameterDescriptor(read_only=True)
+        for name, value in to_flat_dict(config).items():
+            self.declare_parameter(name, value, descriptor)
+
+    # ---- inputs --------------------------------------------------------------------------------
+    def _warn(self, text: str) -> None:
+        self.get_logger().warning(text, throttle_duration_sec=1.0)
+
+    def _on_command(self, msg: JointState) -> None:
+        try:
+            stamp, u = parse_torque_cmd(msg)
+        except MessageError as exc:
+            self.counts["dropped_commands"] += 1
+            self._warn(f"dropped wheel_torque_cmd: {exc}")
+            return
+        newest = self._newest_measurement_ns
+        if newest is not None and stamp > newest + self.config.control_period_ns:
+            # a command answers an estimate of a measurement already sent; one stamped later
+            # would be taken as the latest and make every real command after it "out of order"
+            self.counts["dropped_commands"] += 1
+            self._warn(f"dropped wheel_torque_cmd stamped {stamp} ns, in the future of the newest "
+                       f"measurement ({newest} ns)")
+            return
+        if not self.pairing.add_command(stamp, u):
+            latest = self.pairing.latest_command_ns
+            if stamp != latest:  # an exact repeat is a controller resend: nothing to do
+                self.counts["dropped_commands"] += 1
+                self._warn(f"dropped out-of-order command at {stamp} ns (latest {latest} ns)")
+            return
+        self._process_ready()
+
+    def _on_measurement(self, msg: JointState) -> None:
+        try:
+            stamp, q = parse_measurement(msg)
+        except MessageError as exc:
+            self.counts["dropped_measurements"] += 1
+            self._warn(f"dropped measurement: {exc}")
+            return
+        newest = self._newest_measurement_ns
+        if newest is not None and stamp > newest + MAX_MEASUREMENT_JUMP_NS:
+            self.counts["dropped_measurements"] += 1
+            self._warn(f"dropped measurement stamped {stamp} ns: more than "
+                       f"{MAX_MEASUREMENT_JUMP_NS / NS:g} s after the newest ({newest} ns)")
+            return
+        arrival = self.pairing.add_measurement(stamp, q)
+        if arrival is Arrival.QUEUED:
+            self._newest_measurement_ns = stamp
+        if arrival is Arrival.RESEND:
+            if self._last_published is not None and self._last_published[0] == stamp:
+                self.estimate_pub.publish(self._last_published[1])
+                if self._last_published[2] is not None:
+                    self.odom_pub.publish(self._last_published[2])
+                self.counts["resent"] += 1
+            return
+        if arrival in (Arrival.OUT_OF_ORDER, Arrival.OVERFLOW):
+            self.counts["dropped_measurements"] += 1
+            self._warn(f"dropped {arrival.value} measurement at {stamp} ns "
+                       f"(last processed {self.pairing.last_processed_ns} ns, "
+                       f"{self.pairing.pending} held)")
+            return
+        self._process_ready()
+
+    # ---- processing ----------------------------------------------------------------------------
+    def _process_ready(self) -> None:
+        for sample in self.pairing.pop_ready():
+            try:
+                if sample.dt_ns == 0:
+                    est = self.eso.initialize(sample.q)
+                else:
+                    if sample.dt_ns != self.config.measurement_period_ns:
+                        self.counts["uneven_periods"] += 1
+                    est = self.eso.update(sample.q, sample.u, sample.dt_ns / NS)
+                    self._residual_sq += float(np.sum((sample.q - est.q1) ** 2))
+                    self._residual_n += 1
+            except InputError as exc:
+                self.counts["dropped_measurements"] += 1
+                self._warn(f"observer refused the measurement at {sample.stamp_ns} ns: {exc}")
+                continue
+            self.counts["processed"] += 1
+            bucket = sample.stamp_ns // self._est_period
+            if self._last_bucket is None or bucket > self._last_bucket:
+                self._last_bucket = bucket
+                self._publish(sample.stamp_ns, est)
+            self._maybe_diagnostics(sample.stamp_ns)
+
+    def _publish(self, stamp_ns: int, est) -> None:
+        msg = state_msg(stamp_ns, est.q1, est.q2, est.q3)
+        self.estimate_pub.publish(msg)
+        # odom only when someone listens (another robot's obstacle node, a recorder, RViz):
+        # building and publishing it cost ~100 us in the lockstep chain (measured)
+        odom = None
+        if self.odom_pub.get_subscription_count() > 0:
+            odom = odometry_msg(stamp_ns, est.state)
+            self.odom_pub.publish(odom)
+        self._last_published = (stamp_ns, msg, odom)
+        self.counts["published"] += 1
+
+    def _maybe_diagnostics(self, stamp_ns: int) -> None:
+        if self._next_diag_ns is not None and stamp_ns < self._next_diag_ns:
+            return
+        self._next_diag_ns = (stamp_ns // self._diag_period + 1) * self._diag_period
+        dropped = self.counts["dropped_measurements"] + self.counts["dropped_commands"]
+        values: dict = dict(self.counts)
+        values["held_measurements"] = self.pairing.pending
+        values["last_stamp_ns"] = stamp_ns
+        values["latest_command_ns"] = self.pairing.latest_command_ns
+        values["mode"] = self.config.mode
+        rms = math.sqrt(self._residual_sq / self._residual_n) if self._residual_n else 0.0
+        values["residual_rms"] = rms  # |q - q_hat_1| after each update, since the last report
+        values["cached_periods"] = len(self.eso.cached_periods)
+        self._residual_sq, self._residual_n = 0.0, 0
+        status = diagnostic_status(
+            f"{self.get_name()}: extended state observer", values,
+            level="WARN" if dropped else "OK",
+            message=f"{dropped} inputs dropped" if dropped else "ok", hardware_id="ballbot")
+        self.diag_pub.publish(diagnostic_array(stamp_ns, [status]))
+
+
+def make_node(config: EsoNodeConfig, ros_args: list[str]) -> EsoNode:
+    return EsoNode(config)
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run_node(NODE_NAME, __doc__.splitlines()[0], EsoNodeConfig, make_node, argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

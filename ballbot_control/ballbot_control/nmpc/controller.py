@@ -1,0 +1,370 @@
+"""CBF-NMPC for the ballbot (eq. 25): balance, track and avoid, built once and warm-started.
+
+Pure (numpy + CasADi; no rclpy). Usage (the do-mpc pattern)::
+
+    controller = Nmpc(NmpcConfig(), BallbotModel())
+    result = controller.step(StateEstimate(t_ns, x_hat, d_hat), reference, obstacles)
+    result.u   # (3,) wheel torques [N m], always finite and within the bounds
+
+The optimal control problem and its solvers are in :mod:`ballbot_control.nmpc.solvers`, the
+fallbacks in :mod:`ballbot_control.nmpc.fallback`, the CBF and relevance filter in
+:mod:`ballbot_control.nmpc.cbf`.
+
+Design choices (see the README for the measurements behind them)
+-----------------------------------------------------------------
+* Horizon ``T = horizon`` (default 0.5 s, Table 1) split into ``N = T / step`` shooting
+  intervals (default 10 x 50 ms; the warm start is shifted by interpolation, since the control
+  period is 20 ms). 25 x 20 ms doubles the QP and the solve time for no measured gain.
+* Cost: Table 1's ``Q = I_5`` on the coordinate error, small velocity weights (``weights_qdot``,
+  0.1) that damp the tracking, input weight ``R = 0.1 I_3`` (Table 1 gives none), all scaled by
+  ``dt`` (a Riemann sum of the paper's integral), plus the terminal cost ``e_N' P e_N`` with
+  ``P`` the DARE solution of the RK4 linearization about upright with the same stage weights.
+  Without constraints and near upright the NMPC then reproduces the infinite-horizon LQR.
+* CBF decay: ``gamma = 1 - exp(-lambda dt)`` from Table 1's ``lambda = 10``. The CBF holds
+  at the shooting nodes of the nominal model; between nodes and under model error the plant can
+  dip slightly inside (measured: up to 2.3 mm on paper_moving), so every safety radius is
+  inflated by ``safety_margin`` (default 0.02 m). ``min_h`` is reported with that radius.
+* Failure handling: a failed QP/NLP, a non-finite answer or a solve longer than
+  ``time_budget`` [wall s] uses the shifted previous solution, then a balance-and-brake LQR;
+  each use is counted in :attr:`NmpcResult.fallback_count`. ``time_budget = None`` disables the
+  lateness test (lockstep runs, which must not depend on wall-clock timing).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from ballbot_control.nmpc import cbf
+from ballbot_control.nmpc.fallback import Fallback, discrete_linearization, dlqr
+from ballbot_control.nmpc.solvers import SOLVERS, OcpProblem, make_solver
+from ballbot_msgs_py.config import require
+
+N_X = 10
+N_U = 3
+N_Q = 5
+QP_SOLVERS = ("osqp", "qpoases", "hpipm", "qrqp", "daqp", "piqp", "proxqp")
+
+
+@dataclass(frozen=True)
+class NmpcConfig:
+    """NMPC settings. Times in s, torques in N m, angles in deg, distances in m."""
+
+    horizon: float = 0.5
+    step: float = 0.05
+    control_period: float = 0.02
+    solver: str = "sqp_rti"
+    qp_solver: str = "hpipm"
+    sqp_iterations: int = 1
+    initial_sqp_iterations: int = 30
+    max_iter: int = 200
+    ipopt_hessian: str = "exact"
+    compile: bool = True
+    weights_q: tuple[float, float, float, float, float] = (1.0, 1.0, 1.0, 1.0, 1.0)
+    weights_qdot: tuple[float, float, float, float, float] = (0.1, 0.1, 0.1, 0.1, 0.1)
+    weights_u: tuple[float, float, float] = (0.1, 0.1, 0.1)
+    torque_limit: float = 5.0
+    tilt_limit_deg: float = 15.0
+    use_cbf: bool = True
+    use_disturbance_compensation: bool = True
+    cbf_lambda: float = 10.0
+    robot_radius: float = 0.0
+    safety_margin: float = 0.02
+    max_obstacles: int = 4
+    reach_speed: float = 1.0
+    relevance_margin: float = 0.5
+    slack_weight_l1: float = 1.0e3
+    slack_weight_l2: float = 1.0e4
+    tilt_slack_weight_l1: float = 1.0e3
+    tilt_slack_weight_l2: float = 1.0e5
+    time_budget: float | None = None
+
+    def __post_init__(self):
+        require(self.horizon > 0.0, "horizon", f"must be > 0 s, got {self.horizon}")
+        require(self.step > 0.0, "step", f"must be > 0 s, got {self.step}")
+        ratio = self.horizon / self.step
+        require(abs(ratio - round(ratio)) < 1e-6 and round(ratio) >= 1, "step",
+                f"must divide horizon {self.horizon} into whole intervals, got {self.step}")
+        require(self.control_period > 0.0, "control_period",
+                f"must be > 0 s, got {self.control_period}")
+        require(self.solver in SOLVERS, "solver",
+                f"must be one of {sorted(SOLVERS)}, got {self.solver!r}")
+        require(self.qp_solver in QP_SOLVERS, "qp_solver",
+                f"must be one of {list(QP_SOLVERS)}, got {self.qp_solver!r}")
+        require(self.sqp_iterations >= 0, "sqp_iterations", f"must be >= 0, got {self.sqp_iterations}")
+        require(self.initial_sqp_iterations >= 0, "initial_sqp_iterations",
+                f"must be >= 0, got {self.initial_sqp_iterations}")
+        require(self.ipopt_hessian in ("exact", "limited-memory"), "ipopt_hessian",
+                f"must be exact or limited-memory, got {self.ipopt_hessian!r}")
+        require(self.max_iter >= 0, "max_iter", f"must be >= 0, got {self.max_iter}")
+        for name in ("weights_q", "weights_qdot", "weights_u"):
+            require(all(v >= 0.0 for v in getattr(self, name)), name, "weights must be >= 0")
+        require(all(v > 0.0 for v in self.weights_u), "weights_u", "must be > 0")
+        require(self.torque_limit > 0.0, "torque_limit", f"must be > 0, got {self.torque_limit}")
+        require(0.0 < self.tilt_limit_deg < 90.0, "tilt_limit_deg",
+                f"must be in (0, 90), got {self.tilt_limit_deg}")
+        require(self.cbf_lambda > 0.0, "cbf_lambda", f"must be > 0, got {self.cbf_lambda}")
+        require(self.robot_radius >= 0.0, "robot_radius", f"must be >= 0, got {self.robot_radius}")
+        require(self.safety_margin >= 0.0, "safety_margin",
+                f"must be >= 0, got {self.safety_margin}")
+        require(self.max_obstacles >= 0, "max_obstacles", f"must be >= 0, got {self.max_obstacles}")
+        require(self.reach_speed >= 0.0, "reach_speed", f"must be >= 0, got {self.reach_speed}")
+        require(self.slack_weight_l1 >= 0.0 and self.slack_weight_l2 > 0.0, "slack_weight_l2",
+                "slack weights must be >= 0 (l1) and > 0 (l2)")
+        require(self.tilt_slack_weight_l1 >= 0.0 and self.tilt_slack_weight_l2 > 0.0,
+                "tilt_slack_weight_l2", "tilt slack weights must be >= 0 (l1) and > 0 (l2)")
+        require(self.time_budget is None or self.time_budget >= 0.0, "time_budget",
+                f"must be >= 0 s or null, got {self.time_budget}")
+
+    @property
+    def stages(self) -> int:
+        """Shooting intervals N."""
+        return int(round(self.horizon / self.step))
+
+    def replace(self, **changes) -> "NmpcConfig":
+        """A validated copy with some fields changed."""
+        return dataclasses.replace(self, **changes)
+
+
+@dataclass(frozen=True)
+class StateEstimate:
+    """Controller input: ``x = [q, q_dot]`` (10,) at ``stamp_ns`` and ``d_hat`` (5,), the
+    unmodelled generalized acceleration (ESO ``q_hat_3 - f_known``) [m/s^2, rad/s^2]."""
+
+    stamp_ns: int
+    x: np.ndarray
+    d_hat: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(N_Q))
+
+
+@dataclass(frozen=True)
+class NmpcResult:
+    """One control step's outcome.
+
+    Attributes
+    ----------
+    u : (3,) array
+        Wheel torques to apply [N m] (finite, within bounds).
+    states : (N+1, 10) array
+        Predicted trajectory (of the solve, or of the stored plan on a fallback).
+    inputs : (N, 3) array
+        Predicted inputs.
+    status : str
+        Solver status text.
+    success : bool
+        The solve succeeded and was in time.
+    iterations : int
+        SQP / IPOPT iterations.
+    solve_time : float
+        Wall time of the solve [s].
+    slack_max : float
+        Largest CBF slack in the solution [m^2] (0 without CBF).
+    min_h : float
+        Smallest barrier value over the predicted trajectory and the real obstacles [m^2]
+        (inf without obstacles).
+    active_obstacles : int
+        Real obstacles in the problem's slots.
+    fallback : str
+        "none", "shifted" or "lqr".
+    fallback_count : int
+        Fallbacks used so far (all kinds).
+    obstacle_ids : tuple of int
+        Ids in the slots.
+    """
+
+    u: np.ndarray
+    states: np.ndarray
+    inputs: np.ndarray
+    status: str
+    success: bool
+    iterations: int
+    solve_time: float
+    slack_max: float
+    min_h: float
+    active_obstacles: int
+    fallback: str
+    fallback_count: int
+    obstacle_ids: tuple = ()
+
+
+class Nmpc:
+    """Receding-horizon CBF-NMPC: build once, :meth:`step` every control period."""
+
+    def __init__(self, config: NmpcConfig, model):
+        self.config = cfg = config
+        self.model = model
+        n = cfg.stages
+        a_d, b_d = discrete_linearization(model, cfg.step)
+        q_st = cfg.step * np.diag(np.concatenate([cfg.weights_q, cfg.weights_qdot]))
+        r_st = cfg.step * np.diag(cfg.weights_u)
+        self.k_lqr, self.terminal_weight = dlqr(a_d, b_d, q_st, r_st)
+        if abs(cfg.control_period - cfg.step) > 1e-12:
+            a_c, b_c = discrete_linearization(model, cfg.control_period)
+            k_fb, _ = dlqr(a_c, b_c, q_st / cfg.step * cfg.control_period,
+                           r_st / cfg.step * cfg.control_period)
+        else:
+            k_fb = self.k_lqr
+        self.n_slots = cfg.max_obstacles if cfg.use_cbf else 0
+        self.problem = OcpProblem(model, cfg, self.terminal_weight, self.n_slots)
+        self.solver = make_solver(self.problem, cfg)
+        self.fallback = Fallback(k_fb, cfg.step, cfg.torque_limit)
+        self._w: np.ndarray | None = None
+        self._w_t_ns = 0
+        self.steps = 0
+        self.u_last = np.zeros(N_U)
+
+    def warm_up(self, keep: bool = False) -> None:
+        """One cold solve at upright rest at t = 0 (loads the compiled code and the QP plugin,
+        so the first real solve is not the slowest); zeroes the counters.
+
+        With ``keep`` the solution stays as the warm start, so the first real step runs
+        ``sqp_iterations`` instead of the cold ``initial_sqp_iterations`` (real time: the cold
+        start took longer than a control period and missed the first deadline).
+        """
+        pr = self.problem
+        slots = self._relevant(np.zeros(N_X), (), 0).slots if self.n_slots else np.zeros(0)
+        p = pr.pack(np.zeros(N_X), np.zeros(N_Q), np.zeros((pr.n + 1, N_X)), slots)
+        try:
+            w, ok, _, _ = self.solver.solve(np.zeros(pr.nw), p, True)
+        except RuntimeError:
+            w, ok = None, False
+        self.reset()
+        if keep and ok and np.all(np.isfinite(w)):
+            self._w, self._w_t_ns = w, 0
+        self.steps = 0
+        self.fallback.count_shifted = self.fallback.count_lqr = 0
+        self.fallback.plan = None
+
+    def predict(self, x0: np.ndarray, d_hat: np.ndarray, delay: float) -> np.ndarray:
+        """The state ``delay`` [s] after ``x0`` under the last command (latency compensation).
+
+        One RK4 step of the nominal model with the last emitted torque held, plus the
+        disturbance estimate ``d_hat`` integrated as a constant acceleration.
+        """
+        x = np.asarray(self.model.rk4_step(x0, self.u_last, None, delay), dtype=float).ravel()
+        x[0:N_Q] += 0.5 * delay * delay * d_hat
+        x[N_Q:] += delay * d_hat
+        return x if np.all(np.isfinite(x)) else np.asarray(x0, dtype=float)
+
+    # ---- warm start ---------------------------------------------------------------------
+    def _initial_guess(self, x0: np.ndarray, t_ns: int) -> tuple[np.ndarray, bool]:
+        pr = self.problem
+        if self._w is None:
+            w = np.zeros(pr.nw)
+            w[pr.ix] = x0
+            return w, True
+        shift = (t_ns - self._w_t_ns) * 1e-9 / pr.dt
+        xs, us = pr.states(self._w), pr.inputs(self._w)
+        grid = np.arange(pr.n + 1) + shift
+        w = np.zeros(pr.nw)
+        for j in range(N_X):
+            w[pr.ix[:, j]] = np.interp(grid, np.arange(pr.n + 1), xs[:, j])
+        for j in range(N_U):
+            w[pr.iu[:, j]] = np.interp(grid[:-1], np.arange(pr.n), us[:, j])
+        w[pr.ix[0]] = x0
+        return w, False
+
+    def reset(self) -> None:
+        """Forget the warm start (the next step runs ``initial_sqp_iterations``)."""
+        self._w = None
+
+    # ---- one control step ---------------------------------------------------------------
+    def step(self, estimate: StateEstimate, reference, obstacles=(), delay: float = 0.0
+             ) -> NmpcResult:
+        """Solve for the torques at ``estimate.stamp_ns``.
+
+        With ``delay`` > 0 [s] (real time: the expected time from the estimate's stamp until the
+        torque acts on the plant) the estimate is first predicted forward by ``delay`` under the
+        last command (:meth:`predict`) and the problem is posed at ``stamp + delay``.
+
+        Parameters
+        ----------
+        estimate : StateEstimate
+        reference : object with ``sample(times) -> (K, 10)``
+            See :mod:`ballbot_control.reference.trajectory`; times in s of sim time.
+        obstacles : sequence of ObstacleEstimate-like objects
+            ``position`` (at ``stamp_ns``), ``velocity``, ``radius``, ``stamp_ns``, ``id``.
+        """
+        cfg, pr = self.config, self.problem
+        t_ns = int(estimate.stamp_ns)
+        x0 = np.asarray(estimate.x, dtype=float).reshape(N_X)
+        d_hat = np.asarray(estimate.d_hat, dtype=float).reshape(N_Q)
+        if not cfg.use_disturbance_compensation or not np.all(np.isfinite(d_hat)):
+            d_hat = np.zeros(N_Q)
+        t0 = time.perf_counter()
+        if not np.all(np.isfinite(x0)):
+            u = self.fallback.lqr(x0)
+            self.fallback.count_lqr += 1
+            return self._result(u, None, "non-finite estimate", False, 0, 0.0, None, "lqr")
+        if delay > 0.0:
+            x0 = self.predict(x0, d_hat, delay)
+            t_ns += int(round(delay * 1e9))
+        times = t_ns * 1e-9 + pr.dt * np.arange(pr.n + 1)
+        x_ref = np.asarray(reference.sample(times), dtype=float).reshape(pr.n + 1, N_X)
+        rel = self._relevant(x0, obstacles, t_ns)
+        p = pr.pack(x0, d_hat, x_ref, rel.slots if self.n_slots else np.zeros(0))
+        w0, first = self._initial_guess(x0, t_ns)
+        try:
+            w, ok, status, iters = self.solver.solve(w0, p, first)
+        except RuntimeError as exc:  # a solver plugin error is a failed solve, not a crash
+            w, ok, status, iters = w0, False, f"solver error: {exc}"[:200], 0
+        solve_time = time.perf_counter() - t0
+        late = cfg.time_budget is not None and solve_time > cfg.time_budget
+        ok = ok and np.all(np.isfinite(w))
+        self.steps += 1
+        if ok:
+            self._w, self._w_t_ns = w, t_ns   # warm start even when late
+        if ok and not late:
+            inputs = pr.inputs(w)
+            self.fallback.accept(inputs, t_ns)
+            return self._result(self.fallback.clip(inputs[0]), w, status, True, iters,
+                                solve_time, rel, "none")
+        u, kind = self.fallback.command(x0, t_ns)   # a failed solve keeps the old warm start
+        return self._result(u, w if ok else None, status + (" (late)" if late else ""), False,
+                            iters, solve_time, rel, kind)
+
+    def fallback_step(self, estimate: StateEstimate, status: str) -> NmpcResult:
+        """No solve (e.g. a stale real-time estimate): the LQR on the estimate, counted.
+
+        The LQR, not the shifted plan: the plan is open loop, and a run of stale estimates
+        under load would otherwise replay it for up to a whole horizon.
+        """
+        x0 = np.asarray(estimate.x, dtype=float).reshape(N_X)
+        self.fallback.count_lqr += 1
+        return self._result(self.fallback.lqr(x0), None, status, False, 0, 0.0, None, "lqr")
+
+    def _relevant(self, x0, obstacles, t_ns) -> cbf.Relevant:
+        cfg = self.config
+        if not self.n_slots:
+            return cbf.Relevant(np.zeros(0), [], 0, 0)
+        c, v, r, ids = cbf.obstacle_arrays(obstacles, t_ns)
+        return cbf.select_relevant(x0[0:2], float(np.hypot(x0[5], x0[6])), c, v, r, ids,
+                                   self.n_slots, cfg.horizon,
+                                   cfg.robot_radius + cfg.safety_margin,
+                                   cfg.reach_speed, cfg.relevance_margin)
+
+    def _result(self, u, w, status, success, iters, solve_time, rel, kind) -> NmpcResult:
+        pr = self.problem
+        if w is None:
+            states = np.full((pr.n + 1, N_X), np.nan)
+            inputs = np.full((pr.n, N_U), np.nan)
+            slack = math.nan
+        else:
+            states, inputs = pr.states(w), pr.inputs(w)
+            slack = float(np.max(pr.slacks(w))) if self.n_slots else 0.0
+        min_h = math.inf
+        if rel is not None and rel.count and w is not None:
+            slots = rel.slots.reshape(-1, cbf.SLOT_SIZE)[:rel.count]
+            h = cbf.barrier_values(states[:, 0:2], pr.dt * np.arange(pr.n + 1), slots[:, 0:2],
+                                   slots[:, 2:4], slots[:, 4])
+            min_h = float(np.min(h))
+        self.u_last = self.fallback.clip(u)
+        return NmpcResult(
+            u=self.u_last, states=states, inputs=inputs, status=status,
+            success=success, iterations=int(iters), solve_time=float(solve_time),
+            slack_max=slack, min_h=min_h, active_obstacles=rel.count if rel else 0,
+            fallback=kind, fallback_count=self.fallback.count,
+            obstacle_ids=tuple(rel.ids) if rel else ())

@@ -1,0 +1,248 @@
+"""Real-time iterations (Gauss-Newton SQP) for the NMPC's multiple-shooting problem.
+
+Pure (numpy + CasADi). Per control step, ``sqp_iterations`` (default 1) QPs are solved from the
+shifted previous solution; the first step runs up to ``initial_sqp_iterations``.
+
+Why it is fast
+--------------
+* The stage linearization is written out by hand as the forward sensitivity of RK4:
+  ``S_1 = A(x)``, ``S_2 = A(x + dt/2 k_1)(I + dt/2 S_1)``, ... with ``A, B`` from one SX function
+  of the continuous dynamics (``f``, ``df/dx``, ``df/du``, common subexpressions eliminated).
+  Letting CasADi differentiate through four nested dynamics evaluations instead generated
+  22 MB of C for one stage (measured); this way the compiled code holds the dynamics Jacobian
+  once and is a few hundred kB.
+* The stage function (next state, its Jacobians, CBF residuals and their gradients) is mapped
+  over the horizon and compiled with :func:`ballbot_msgs_py.codegen_cache.compiled` (cached ``.so``).
+* The cost is quadratic, so its Hessian is constant and exact; the QP Jacobian has a fixed
+  sparsity, filled in numpy through a precomputed permutation; the QP is solved by a CasADi
+  conic plugin (``osqp`` by default) warm-started with the previous multipliers.
+"""
+
+from __future__ import annotations
+
+import casadi
+import numpy as np
+
+from ballbot_control.nmpc import cbf
+from ballbot_msgs_py.codegen_cache import compiled
+
+N_X = 10
+N_U = 3
+N_Q = 5
+
+
+def stage_sensitivity(model, dt: float, n_slots: int, gamma: float) -> casadi.Function:
+    """``(x, u, d, slots, tau) -> (x_next, A, B, c, C_x, C_u)`` for one RK4 stage.
+
+    ``x_next = F(x, u)`` (RK4 of ``f(x, u, 0) + [0; d]``), ``A = dF/dx`` (10, 10),
+    ``B = dF/du`` (10, 3), ``c`` the CBF residuals (M,) and their Jacobians (M, 10), (M, 3).
+    """
+    xs = casadi.SX.sym("x", N_X)
+    us = casadi.SX.sym("u", N_U)
+    ds = casadi.SX.sym("d", N_Q)
+    f = model.forward_dynamics(xs, us, casadi.DM.zeros(N_Q)) + casadi.vertcat(
+        casadi.DM.zeros(N_Q), ds)
+    outs = casadi.cse([f, casadi.jacobian(f, xs), casadi.jacobian(f, us)])
+    fjac = casadi.Function("ballbot_f_jac", [xs, us, ds], outs)
+
+    x = casadi.MX.sym("x", N_X)
+    u = casadi.MX.sym("u", N_U)
+    d = casadi.MX.sym("d", N_Q)
+    slots = casadi.MX.sym("slots", cbf.SLOT_SIZE * n_slots)
+    tau = casadi.MX.sym("tau")
+    eye = casadi.MX.eye(N_X)
+    k1, a1, b1 = fjac(x, u, d)
+    sx1, su1 = a1, b1
+    k2, a2, b2 = fjac(x + dt / 2 * k1, u, d)
+    sx2 = a2 @ (eye + dt / 2 * sx1)
+    su2 = a2 @ (dt / 2 * su1) + b2
+    k3, a3, b3 = fjac(x + dt / 2 * k2, u, d)
+    sx3 = a3 @ (eye + dt / 2 * sx2)
+    su3 = a3 @ (dt / 2 * su2) + b3
+    k4, a4, b4 = fjac(x + dt * k3, u, d)
+    sx4 = a4 @ (eye + dt * sx3)
+    su4 = a4 @ (dt * su3) + b4
+    x_next = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    a_d = eye + dt / 6 * (sx1 + 2 * sx2 + 2 * sx3 + sx4)
+    b_d = dt / 6 * (su1 + 2 * su2 + 2 * su3 + su4)
+    c_list, cx_list, cu_list = [], [], []
+    for i in range(n_slots):
+        slot = slots[cbf.SLOT_SIZE * i:cbf.SLOT_SIZE * (i + 1)]
+        o_now = casadi.vertcat(slot[0] + slot[2] * tau, slot[1] + slot[3] * tau)
+        o_next = casadi.vertcat(slot[0] + slot[2] * (tau + dt), slot[1] + slot[3] * (tau + dt))
+        e_now = x[0:2] - o_now
+        e_next = x_next[0:2] - o_next
+        r2 = slot[4] * slot[4]
+        c_list.append(casadi.sumsqr(e_next) - r2 - (1.0 - gamma) * (casadi.sumsqr(e_now) - r2))
+        grad_now = casadi.vertcat(2 * e_now, casadi.MX.zeros(N_X - 2)).T
+        cx_list.append(2 * e_next.T @ a_d[0:2, :] - (1.0 - gamma) * grad_now)
+        cu_list.append(2 * e_next.T @ b_d[0:2, :])
+    if n_slots:
+        c, cx, cu = casadi.vertcat(*c_list), casadi.vertcat(*cx_list), casadi.vertcat(*cu_list)
+    else:
+        c, cx, cu = casadi.MX(0, 1), casadi.MX(0, N_X), casadi.MX(0, N_U)
+    return casadi.Function("nmpc_stage_sens", [x, u, d, slots, tau],
+                           [x_next, a_d, b_d, c, cx, cu])
+
+
+class RtiSolver:
+    """Gauss-Newton SQP with a fixed iteration count per step (real-time iterations)."""
+
+    name = "sqp_rti"
+
+    def __init__(self, problem, cfg):
+        pr = self.problem = problem
+        n, m = pr.n, pr.m
+        self.n, self.m = n, m
+        stage = stage_sensitivity(pr.model, pr.dt, m, pr.gamma)
+        mapped = stage.map(n)
+        name = f"nmpc_rti_{n}x{int(round(pr.dt * 1e6))}us_{m}obs"
+        xm = casadi.MX.sym("X", N_X, n)
+        um = casadi.MX.sym("U", N_U, n)
+        dm = casadi.MX.sym("d", N_Q)
+        sm = casadi.MX.sym("slots", cbf.SLOT_SIZE * m)
+        taus = casadi.DM(np.arange(n) * pr.dt).T
+        x_next, a_d, b_d, c, cx, cu = mapped(xm, um, casadi.repmat(dm, 1, n),
+                                             casadi.repmat(sm, 1, n), taus)
+        self._build_pattern()
+        a_qp = casadi.MX(self.a_sparsity, self._values(a_d, b_d, cx, cu, casadi))
+        fn = casadi.Function(name, [xm, um, dm, sm], [x_next, c, a_qp])
+        self.stages = compiled(fn, enabled=cfg.compile)
+        grad = casadi.gradient(pr.f_sym, pr.w_sym)
+        self.grad = casadi.Function("nmpc_cost_grad", [pr.w_sym, pr.p_sym], [grad]).expand()
+        self.h = self._hessian()
+        qp_opts = {"error_on_fail": False}
+        if cfg.qp_solver == "osqp":
+            qp_opts["osqp"] = {"verbose": False, "eps_abs": 1e-6, "eps_rel": 1e-6,
+                               "max_iter": 4000, "polish": True}
+            qp_opts["warm_start_primal"] = True
+            qp_opts["warm_start_dual"] = True
+        elif cfg.qp_solver == "qpoases":
+            qp_opts.update({"printLevel": "none", "sparse": True})
+        elif cfg.qp_solver == "piqp":
+            qp_opts["piqp"] = {"verbose": False, "max_iter": 100}
+        qp_opts.update(self._qp_options(cfg))
+        self.qp = casadi.conic("nmpc_qp", cfg.qp_solver,
+                               {"h": self.h.sparsity(), "a": self.a_sparsity}, qp_opts)
+        self.iterations = cfg.sqp_iterations
+        self.initial_iterations = cfg.initial_sqp_iterations
+        self.n_g = self.a_sparsity.size1()
+        self.lam_a = np.zeros(self.n_g)
+        self.lam_x = np.zeros(pr.nw)
+
+    def _qp_data(self, w, p, x0, xs, x_next, c):
+        """Gradient and bounds of the QP in ``dw`` at the iterate ``w``, in the QP's order."""
+        pr, m = self.problem, self.m
+        g = [xs[0] - x0, (xs[1:] - x_next.T).ravel()]
+        if m:
+            g.append((np.asarray(c).T + w[pr.i_s]).ravel())
+        g.append(pr.tilt_values(w))
+        g = np.concatenate(g)
+        return self.grad(w, p), pr.lbg - g, pr.ubg - g, pr.lbw - w, pr.ubw - w
+
+    def _solve_qp(self, args: dict):
+        """One QP; returns (solution, stats)."""
+        sol = self.qp(**args)
+        return sol, self.qp.stats()
+
+    def _to_problem_order(self, dw_qp: np.ndarray) -> np.ndarray:
+        """The QP's step in the problem's variable order (the same order here)."""
+        return dw_qp
+
+    def _hessian(self) -> casadi.DM:
+        """The QP's constant Hessian (the cost is quadratic), in the QP's variable order."""
+        return casadi.DM(self.problem.hessian)
+
+    def _qp_options(self, cfg) -> dict:
+        """Extra options of the conic plugin (the stage-wise subclass adds its structure)."""
+        return {}
+
+    def _build_pattern(self) -> None:
+        """Row/column pattern of the constraint Jacobian, in the order :meth:`_values` fills."""
+        pr, n, m = self.problem, self.n, self.m
+        rows, cols = [], []
+
+        def block(r0, c_idx, nr):
+            r = np.repeat(r0 + np.arange(nr), len(c_idx))
+            c = np.tile(c_idx, nr)
+            rows.append(r)
+            cols.append(c)
+
+        rows.append(np.arange(N_X))
+        cols.append(pr.ix[0])
+        for k in range(n):                                   # x_{k+1} - A x_k - B u_k
+            r0 = N_X * (k + 1)
+            rows.append(r0 + np.arange(N_X))
+            cols.append(pr.ix[k + 1])
+            block(r0, pr.ix[k], N_X)
+            block(r0, pr.iu[k], N_X)
+        c0 = N_X * (n + 1)
+        for k in range(n):                                   # C_x x_k + C_u u_k + s_k
+            r0 = c0 + m * k
+            block(r0, pr.ix[k], m)
+            block(r0, pr.iu[k], m)
+            rows.append(r0 + np.arange(m))
+            cols.append(pr.i_s[k])
+        t0 = c0 + m * n
+        for k in range(n):                                   # soft tilt rows of x_{k+1}
+            r0 = t0 + 4 * k
+            for j, angle in enumerate((2, 2, 3, 3)):
+                rows.append(np.array([r0 + j, r0 + j]))
+                cols.append(np.array([pr.ix[k + 1, angle], pr.i_t[k]]))
+        r = np.concatenate(rows).astype(np.int64)
+        c = np.concatenate(cols).astype(np.int64)
+        n_g = t0 + 4 * n
+        order = np.lexsort((r, c))                            # column-major (CSC) order
+        col_counts = np.bincount(c, minlength=pr.nw)
+        colind = np.concatenate([[0], np.cumsum(col_counts)]).astype(np.int64)
+        self.a_sparsity = casadi.Sparsity(n_g, pr.nw, colind.tolist(), r[order].tolist())
+        self.perm = order
+        self.nnz = r.size
+
+    def _values(self, a_d, b_d, cx, cu, lib):
+        """Jacobian nonzeros (nnz,) in CSC order, as a CasADi expression of the mapped outputs.
+
+        The mapped outputs are horizontal concatenations ``[M_0, M_1, ...]``; the pattern order
+        of :meth:`_build_pattern` is, per stage, the blocks row by row.
+        """
+        n, m = self.n, self.m
+        parts = [casadi.DM.ones(N_X)]
+        for k in range(n):
+            a_k = a_d[:, N_X * k:N_X * (k + 1)]
+            b_k = b_d[:, N_U * k:N_U * (k + 1)]
+            parts += [casadi.DM.ones(N_X), casadi.vec(-a_k.T), casadi.vec(-b_k.T)]
+        for k in range(n):
+            parts += [casadi.vec(cx[:, N_X * k:N_X * (k + 1)].T),
+                      casadi.vec(cu[:, N_U * k:N_U * (k + 1)].T), casadi.DM.ones(m)]
+        parts.append(casadi.DM(np.tile([1.0, -1.0, 1.0, 1.0, 1.0, -1.0, 1.0, 1.0], n)))
+        vals = casadi.vertcat(*parts)
+        return vals[self.perm.tolist()]
+
+    def solve(self, w0, p, first: bool):
+        pr, n, m = self.problem, self.n, self.m
+        w = np.array(w0, dtype=float)
+        iters = self.initial_iterations if first else self.iterations
+        ok, status = iters > 0, "no iterations" if iters <= 0 else "ok"
+        done = 0
+        x0 = p[0:N_X]
+        d = p[N_X:N_X + N_Q]
+        slots = p[N_X + N_Q + N_X * (n + 1):]
+        for _ in range(iters):
+            xs = w[pr.ix]                       # (N+1, 10)
+            us = w[pr.iu]                       # (N, 3)
+            x_next, c, a = self.stages(xs[:n].T, us.T, d, slots)
+            grad, lba, uba, lbx, ubx = self._qp_data(w, p, x0, xs, np.asarray(x_next), c)
+            sol, stats = self._solve_qp(dict(
+                h=self.h, g=grad, a=a, lba=lba, uba=uba, lbx=lbx, ubx=ubx,
+                x0=np.zeros(pr.nw), lam_a0=self.lam_a, lam_x0=self.lam_x))
+            dw = self._to_problem_order(np.asarray(sol["x"]).ravel())
+            done += 1
+            if not stats.get("success", False) or not np.all(np.isfinite(dw)):
+                ok, status = False, f"qp failed: {stats.get('return_status', 'unknown')}"
+                break
+            w = w + dw
+            self.lam_a = np.asarray(sol["lam_a"]).ravel()
+            self.lam_x = np.asarray(sol["lam_x"]).ravel()
+            if first and np.max(np.abs(dw)) < 1e-7:
+                break
+        return w, ok, status, done

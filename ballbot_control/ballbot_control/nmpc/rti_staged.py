@@ -1,0 +1,165 @@
+"""Real-time iterations with a stage-wise QP, for the structure-exploiting QP solver hpipm.
+
+Pure (numpy + CasADi). Same problem, same Gauss-Newton step as :class:`RtiSolver`; only the QP is
+laid out the way CasADi's ``hpipm`` (and ``fatrop``) conic interfaces require (their docs):
+
+* variables ``[x_0, v_0, x_1, v_1, ..., x_N]`` with ``v_k = (u_k, s_k, t_k)``: torques, CBF
+  slacks and the tilt slack of stage k;
+* rows ``[gap_0, con_0, gap_1, con_1, ...]``: ``gap_k = A_k dx_k + B_k du_k - dx_{k+1}`` and
+  ``con_k`` the CBF rows of stage k followed by the four soft tilt rows of ``x_{k+1}``;
+* ``x_0`` is fixed by equal simple bounds instead of the ten ``x_0 - x0`` rows.
+
+The tilt rows of the problem bound ``x_{k+1}`` with the slack ``t_k``, which couples two stages.
+In the QP the linearized dynamics hold exactly, ``dx_{k+1} = A_k dx_k + B_k du_k - gap_k``, so each
+such row is rewritten on stage k: ``A_k[phi] dx_k + B_k[phi] du_k +/- dt_k``, bounds shifted by
+``gap_k[phi]``. The QP is the same QP; only its layout differs (piqp on this layout gives the
+default layout's torques to 1e-11; ``tests/test_nmpc.py`` checks hpipm against piqp).
+
+Measured (``tests/bench_nmpc.py``): hpipm takes the closed-loop step from 3.8 to 2.6 ms median.
+CasADi's ``fatrop`` conic on the same layout failed every QP (about 260 ms each), so it is not
+offered.
+"""
+
+from __future__ import annotations
+
+import casadi
+import numpy as np
+
+from ballbot_control.nmpc.rti import N_U, N_X, RtiSolver
+
+#: the (angle index, slack sign) of the four tilt rows per stage, as in OcpProblem.tilt_rows
+TILT_ROWS = ((2, -1.0), (2, 1.0), (3, -1.0), (3, 1.0))
+
+
+class StagedRtiSolver(RtiSolver):
+    """:class:`RtiSolver` whose QP is posed stage by stage (``qp_solver: hpipm``)."""
+
+    name = "sqp_rti"
+
+    def __init__(self, problem, cfg):
+        super().__init__(problem, cfg)
+        # the same stage-wise QP through piqp, for a QP that hpipm does not solve (counted)
+        self.backup_qp = casadi.conic(
+            "nmpc_qp_backup", "piqp", {"h": self.h.sparsity(), "a": self.a_sparsity},
+            {"error_on_fail": False, "piqp": {"verbose": False, "max_iter": 100}})
+        self.backup_solves = 0
+
+    def _build_pattern(self) -> None:
+        pr, n, m = self.problem, self.n, self.m
+        nv = N_U + m + 1
+        order = []
+        for k in range(n):
+            order += [pr.ix[k], pr.iu[k], pr.i_s[k], pr.i_t[k:k + 1]]
+        order.append(pr.ix[n])
+        self.var_order = np.concatenate(order).astype(np.int64)
+        self.var_pos = np.empty_like(self.var_order)
+        self.var_pos[self.var_order] = np.arange(self.var_order.size)
+        xcol = lambda k: self.var_pos[pr.ix[k]]          # noqa: E731 - QP columns of x_k
+        ucol = lambda k: self.var_pos[pr.iu[k]]          # noqa: E731
+        rows, cols = [], []
+
+        def block(r0, c_idx, nr):
+            rows.append(np.repeat(r0 + np.arange(nr), len(c_idx)))
+            cols.append(np.tile(c_idx, nr))
+
+        self.gap_rows, self.cbf_rows_qp, self.tilt_rows_qp = [], [], []
+        r0 = 0
+        for k in range(n):
+            gap = r0 + np.arange(N_X)                     # A_k dx_k + B_k du_k - dx_{k+1}
+            block(r0, xcol(k), N_X)
+            block(r0, ucol(k), N_X)
+            rows.append(gap)
+            cols.append(xcol(k + 1))
+            r1 = r0 + N_X                                 # C_x dx_k + C_u du_k + ds_k
+            block(r1, xcol(k), m)
+            block(r1, ucol(k), m)
+            rows.append(r1 + np.arange(m))
+            cols.append(self.var_pos[pr.i_s[k]])
+            r2 = r1 + m                                   # A_k[phi] dx_k + B_k[phi] du_k +/- dt_k
+            for j in range(len(TILT_ROWS)):
+                block(r2 + j, xcol(k), 1)
+                block(r2 + j, ucol(k), 1)
+                rows.append(np.array([r2 + j]))
+                cols.append(self.var_pos[pr.i_t[k:k + 1]])
+            self.gap_rows.append(gap)
+            self.cbf_rows_qp.append(r1 + np.arange(m))
+            self.tilt_rows_qp.append(r2 + np.arange(len(TILT_ROWS)))
+            r0 = r2 + len(TILT_ROWS)
+        r = np.concatenate(rows).astype(np.int64)
+        c = np.concatenate(cols).astype(np.int64)
+        csc = np.lexsort((r, c))
+        col_counts = np.bincount(c, minlength=pr.nw)
+        colind = np.concatenate([[0], np.cumsum(col_counts)]).astype(np.int64)
+        self.a_sparsity = casadi.Sparsity(r0, pr.nw, colind.tolist(), r[csc].tolist())
+        self.perm = csc
+        self.nnz = r.size
+        self.gap_rows = np.concatenate(self.gap_rows)
+        self.cbf_rows_qp = np.concatenate(self.cbf_rows_qp).astype(np.int64)
+        self.tilt_rows_qp = np.concatenate(self.tilt_rows_qp)
+        self.structure = {"N": n, "nx": [N_X] * (n + 1), "nu": [nv] * n + [0],
+                          "ng": [m + len(TILT_ROWS)] * n + [0]}
+
+    def _values(self, a_d, b_d, cx, cu, lib):
+        n, m = self.n, self.m
+        parts = []
+        for k in range(n):
+            a_k = a_d[:, N_X * k:N_X * (k + 1)]
+            b_k = b_d[:, N_U * k:N_U * (k + 1)]
+            parts += [casadi.vec(a_k.T), casadi.vec(b_k.T), -casadi.DM.ones(N_X)]
+            parts += [casadi.vec(cx[:, N_X * k:N_X * (k + 1)].T),
+                      casadi.vec(cu[:, N_U * k:N_U * (k + 1)].T), casadi.DM.ones(m)]
+            for angle, sign in TILT_ROWS:
+                parts += [a_k[angle, :].T, b_k[angle, :].T, casadi.DM([sign])]
+        return casadi.vertcat(*parts)[self.perm.tolist()]
+
+    def _hessian(self) -> casadi.DM:
+        hess = np.asarray(casadi.DM(self.problem.hessian).full())
+        return casadi.sparsify(casadi.DM(hess[np.ix_(self.var_order, self.var_order)]))
+
+    def _qp_options(self, cfg) -> dict:
+        if cfg.qp_solver != "hpipm":
+            return {}          # any other plugin solves the same QP without the structure
+        opts = dict(self.structure)
+        if cfg.qp_solver == "hpipm":
+            # one-sided rows and slacks are unbounded on the other side; CasADi's default
+            # stand-in for infinity (1e8) left hpipm at its iteration limit, 1e4 (far above any
+            # tilt [rad], torque [N m] or slack here) converges in ~7 iterations
+            opts["inf"] = 1e4
+            # step medians on paper_moving: speed_abs 2.49, speed 2.55, balance 2.79 ms, with
+            # the same clearance, tilt and final error to 4 digits
+            opts["hpipm"] = {"iter_max": 100, "mode": "speed"}
+        return opts
+
+    def _qp_data(self, w, p, x0, xs, x_next, c):
+        pr, n, m = self.problem, self.n, self.m
+        gap = xs[1:] - x_next.T                                    # (N, 10): x_{k+1} - F_k
+        lba = np.empty(self.n_g)
+        uba = np.empty(self.n_g)
+        lba[self.gap_rows] = uba[self.gap_rows] = gap.ravel()
+        if m:
+            cbf_val = (np.asarray(c).T + w[pr.i_s]).ravel()        # (N m,), stage-major
+            lba[self.cbf_rows_qp] = -cbf_val
+            uba[self.cbf_rows_qp] = np.inf
+        tilt_val = pr.tilt_values(w).reshape(n, 4)
+        shift = gap[:, [a for a, _ in TILT_ROWS]]                  # dx_{k+1} = ... - gap_k
+        lba[self.tilt_rows_qp] = (pr.tilt_lb.reshape(n, 4) - tilt_val + shift).ravel()
+        uba[self.tilt_rows_qp] = (pr.tilt_ub.reshape(n, 4) - tilt_val + shift).ravel()
+        vo = self.var_order
+        lbx = (pr.lbw - w)[vo]
+        ubx = (pr.ubw - w)[vo]
+        lbx[:N_X] = ubx[:N_X] = x0 - xs[0]                         # x_0 is fixed
+        grad = np.asarray(self.grad(w, p)).ravel()[vo]
+        return grad, lba, uba, lbx, ubx
+
+    def _solve_qp(self, args: dict):
+        sol = self.qp(**args)
+        stats = self.qp.stats()
+        if not stats.get("success", False) or not np.all(np.isfinite(np.asarray(sol["x"]))):
+            self.backup_solves += 1
+            args = dict(args, lam_a0=np.zeros(self.n_g), lam_x0=np.zeros(self.problem.nw))
+            sol = self.backup_qp(**args)
+            stats = self.backup_qp.stats()
+        return sol, stats
+
+    def _to_problem_order(self, dw_qp: np.ndarray) -> np.ndarray:
+        return dw_qp[self.var_pos]

@@ -1,0 +1,254 @@
+"""The NMPC's optimal control problem (multiple shooting) and its solvers.
+
+Pure (numpy + CasADi). :class:`OcpProblem` builds, once, the NLP
+
+``min_w f(w, p)  s.t.  lbg <= g(w, p) <= ubg,  lbw <= w <= ubw``
+
+with ``w = [X (10 x (N+1)), U (3 x N), S (M x N), S_tilt (N)]`` stacked column by column, and a parameter
+vector of fixed size ``p = [x_0 (10), d_hat (5), X_ref (10 x (N+1)), slots (5 M)]``.
+
+* Dynamics: ``x_{k+1} = F(x_k, u_k)``, one RK4 step of ``x_dot = f(x, u, 0) + [0; d_hat]``
+  (the ESO's total-disturbance residual ``d_hat`` [generalized accelerations], held constant).
+* Cost: ``sum_k dt (||x_k - x_ref,k||^2_W + u_k' R u_k) + ||x_N - x_ref,N||^2_P +
+  sum (rho_1 s + rho_2 s^2)``, ``W = diag(weights_q, weights_qdot)``, ``P`` the DARE solution.
+  The cost is quadratic in ``w``, so its Hessian is a constant matrix: the Gauss-Newton SQP
+  below uses it exactly and only neglects the constraints' curvature.
+* CBF: per stage and slot, ``h(F(x_k, u_k), t_{k+1}) - (1 - gamma) h(x_k, t_k) + s_{k,i} >= 0``
+  (:mod:`ballbot_control.nmpc.cbf`), ``s >= 0``.
+* Bounds: ``|u| <= torque_limit`` (hard). Tilt: ``|phi_x|, |phi_y| <= tilt_limit + s_tilt,k``
+  for ``x_1 .. x_N`` with one slack ``s_tilt,k >= 0`` per stage, weighted by
+  ``tilt_slack_weight_l1 / _l2``: soft, so that a state at k = 0 beyond the limit (or one the
+  torque bounds cannot bring back in one step) never makes the problem infeasible. Stage 0 is
+  the estimate itself and carries no tilt constraint.
+
+The stage function (RK4 step plus CBF residuals) is one SX function mapped over the horizon, so
+derivatives stay small and the generated C code loops over stages.
+
+Solvers
+-------
+``ipopt``    the reference: IPOPT, exact Hessian, ``expand=True``, warm-started primal.
+``sqp_rti``  real-time iterations: per control step a fixed number (default 1) of Gauss-Newton
+             SQP iterations from the shifted previous solution, each one QP solved by a CasADi
+             conic plugin (``osqp`` default; ``qpoases``, ``hpipm``... selectable). The QP data
+             (constraints, their Jacobian, cost gradient) come from one compiled function
+             (:func:`ballbot_msgs_py.codegen_cache.compiled`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import casadi
+import numpy as np
+
+from ballbot_control.nmpc import cbf
+
+N_X = 10
+N_U = 3
+N_Q = 5
+
+
+class OcpProblem:
+    """The multiple-shooting NLP for one configuration (built once).
+
+    Parameters
+    ----------
+    model : BallbotModel
+    cfg : NmpcConfig
+    terminal_weight : (10, 10) array
+        Terminal cost matrix (the DARE solution).
+    n_slots : int
+        Obstacle slots (0 without CBF).
+    """
+
+    def __init__(self, model, cfg, terminal_weight: np.ndarray, n_slots: int):
+        n = cfg.stages
+        dt = cfg.step
+        self.n, self.dt, self.m = n, dt, n_slots
+        self.model = model
+        gamma = cbf.gamma_from_lambda(cfg.cbf_lambda, dt)
+        self.gamma = gamma
+
+        # ---- one stage: x_{k+1} = F(x_k, u_k) and the CBF residuals -----------------------
+        xs = casadi.SX.sym("x", N_X)
+        us = casadi.SX.sym("u", N_U)
+        ds = casadi.SX.sym("d", N_Q)
+        slots_s = casadi.SX.sym("slots", cbf.SLOT_SIZE * n_slots)
+        tau_s = casadi.SX.sym("tau")
+        zero_d = casadi.DM.zeros(N_Q)
+        f = model.forward_dynamics
+
+        def xdot(x):
+            return f(x, us, zero_d) + casadi.vertcat(casadi.DM.zeros(N_Q), ds)
+
+        k1 = xdot(xs)
+        k2 = xdot(xs + dt / 2 * k1)
+        k3 = xdot(xs + dt / 2 * k2)
+        k4 = xdot(xs + dt * k3)
+        x_next = xs + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        cbf_res = []
+        for i in range(n_slots):
+            slot = slots_s[cbf.SLOT_SIZE * i:cbf.SLOT_SIZE * (i + 1)]
+            h_now = cbf.barrier(xs[0:2], slot, tau_s)
+            h_next = cbf.barrier(x_next[0:2], slot, tau_s + dt)
+            cbf_res.append(h_next - (1.0 - gamma) * h_now)
+        cbf_out = casadi.vertcat(*cbf_res) if cbf_res else casadi.SX(0, 1)
+        self.stage = casadi.Function("nmpc_stage", [xs, us, ds, slots_s, tau_s],
+                                     [x_next, cbf_out])
+
+        # ---- decision variables and parameters --------------------------------------------
+        nw = N_X * (n + 1) + N_U * n + n_slots * n + n
+        w = casadi.MX.sym("w", nw)
+        p = casadi.MX.sym("p", N_X + N_Q + N_X * (n + 1) + cbf.SLOT_SIZE * n_slots)
+        self.ix = np.arange(N_X * (n + 1)).reshape(n + 1, N_X)
+        self.iu = N_X * (n + 1) + np.arange(N_U * n).reshape(n, N_U)
+        self.i_s = N_X * (n + 1) + N_U * n + np.arange(n_slots * n).reshape(n, n_slots)
+        self.i_t = N_X * (n + 1) + N_U * n + n_slots * n + np.arange(n)
+        self.nw, self.np_ = nw, p.shape[0]
+        X = casadi.reshape(w[:N_X * (n + 1)], N_X, n + 1)
+        U = casadi.reshape(w[N_X * (n + 1):N_X * (n + 1) + N_U * n], N_U, n)
+        S = casadi.reshape(w[N_X * (n + 1) + N_U * n:nw - n], n_slots, n)
+        ST = w[nw - n:]
+        x0 = p[0:N_X]
+        d = p[N_X:N_X + N_Q]
+        o = N_X + N_Q
+        XR = casadi.reshape(p[o:o + N_X * (n + 1)], N_X, n + 1)
+        slots = p[o + N_X * (n + 1):]
+        taus = casadi.DM(np.arange(n) * dt).T
+        mapped = self.stage.map(n)
+        x_next_all, cbf_all = mapped(X[:, :n], U, casadi.repmat(d, 1, n),
+                                     casadi.repmat(slots, 1, n), taus)
+        g_parts = [X[:, 0] - x0, casadi.vec(X[:, 1:] - x_next_all)]
+        if n_slots:
+            g_parts.append(casadi.vec(cbf_all + S))
+        tilt = np.radians(cfg.tilt_limit_deg)
+        # per stage k = 1..N: phi_x - s, phi_x + s, phi_y - s, phi_y + s (see tilt_rows)
+        g_parts.append(casadi.vec(self.tilt_rows(X[2:4, 1:], ST.T)))
+        g = casadi.vertcat(*g_parts)
+        n_eq = N_X * (n + 1)
+        self.tilt_lb = np.tile([-np.inf, -tilt, -np.inf, -tilt], n)
+        self.tilt_ub = np.tile([tilt, np.inf, tilt, np.inf], n)
+        self.lbg = np.concatenate([np.zeros(n_eq), np.zeros(n_slots * n), self.tilt_lb])
+        self.ubg = np.concatenate([np.zeros(n_eq), np.full(n_slots * n, np.inf), self.tilt_ub])
+
+        # ---- cost ------------------------------------------------------------------------
+        wq = np.concatenate([cfg.weights_q, cfg.weights_qdot])
+        wr = np.asarray(cfg.weights_u, dtype=float)
+        e = X - XR
+        cost = dt * casadi.sum2(casadi.sum1(casadi.DM(wq) * e[:, :n] ** 2))
+        cost += dt * casadi.sum2(casadi.sum1(casadi.DM(wr) * U ** 2))
+        e_n = e[:, n]
+        cost += casadi.bilin(casadi.DM(terminal_weight), e_n, e_n)
+        if n_slots:
+            cost += cfg.slack_weight_l1 * casadi.sum1(casadi.vec(S))
+            cost += cfg.slack_weight_l2 * casadi.sumsqr(S)
+        cost += cfg.tilt_slack_weight_l1 * casadi.sum1(ST)
+        cost += cfg.tilt_slack_weight_l2 * casadi.sumsqr(ST)
+
+        # ---- simple bounds ---------------------------------------------------------------
+        lbw = np.full(nw, -np.inf)
+        ubw = np.full(nw, np.inf)
+        lbw[self.iu] = -cfg.torque_limit
+        ubw[self.iu] = cfg.torque_limit
+        lbw[self.i_s] = 0.0
+        lbw[self.i_t] = 0.0
+        self.lbw, self.ubw = lbw, ubw
+
+        self.w_sym, self.p_sym, self.f_sym, self.g_sym = w, p, cost, g
+        self.cbf_rows = slice(n_eq, n_eq + n_slots * n)
+        self.cost_fn = casadi.Function("nmpc_cost", [w, p], [cost])
+        hess = casadi.hessian(cost, w)[0]
+        self.hessian = casadi.Function("nmpc_hess", [w, p], [hess])(np.zeros(nw), np.zeros(self.np_))
+
+    @staticmethod
+    def tilt_rows(phi, s_tilt):
+        """Soft tilt rows (4, N): ``phi (2, N)`` of ``x_1..x_N`` and slacks ``s_tilt (1, N)``.
+
+        Rows per stage: ``phi_x - s <= tilt``, ``phi_x + s >= -tilt``, likewise ``phi_y``.
+        Works on CasADi and (with ``np.vstack``-compatible arrays) numpy inputs.
+        """
+        return casadi.vertcat(phi[0, :] - s_tilt, phi[0, :] + s_tilt,
+                              phi[1, :] - s_tilt, phi[1, :] + s_tilt)
+
+    def tilt_values(self, w) -> np.ndarray:
+        """Numeric soft-tilt rows (4 N,) in the order of ``g``."""
+        w = np.asarray(w)
+        phi = w[self.ix[1:, 2:4]]            # (N, 2)
+        s = w[self.i_t]
+        return np.stack([phi[:, 0] - s, phi[:, 0] + s, phi[:, 1] - s, phi[:, 1] + s],
+                        axis=1).ravel()
+
+    def tilt_slacks(self, w) -> np.ndarray:
+        """Tilt slacks (N,) [rad]."""
+        return np.asarray(w)[self.i_t]
+
+    def pack(self, x0, d_hat, x_ref, slots) -> np.ndarray:
+        """Parameter vector from the estimate (10,), d_hat (5,), X_ref (N+1, 10) and slots."""
+        return np.concatenate([x0, d_hat, np.asarray(x_ref, dtype=float).ravel(), slots])
+
+    def states(self, w) -> np.ndarray:
+        """Predicted states (N+1, 10) of a primal vector."""
+        return np.asarray(w)[self.ix]
+
+    def inputs(self, w) -> np.ndarray:
+        """Predicted inputs (N, 3)."""
+        return np.asarray(w)[self.iu]
+
+    def slacks(self, w) -> np.ndarray:
+        """CBF slacks (N, M)."""
+        return np.asarray(w)[self.i_s]
+
+
+class IpoptSolver:
+    """IPOPT on the full NLP (exact Hessian, expanded to SX): the reference."""
+
+    name = "ipopt"
+
+    def __init__(self, problem: OcpProblem, cfg):
+        nlp = {"x": problem.w_sym, "p": problem.p_sym, "f": problem.f_sym, "g": problem.g_sym}
+        opts = {"expand": True, "print_time": False,
+                "ipopt": {"print_level": 0, "max_iter": cfg.max_iter, "tol": 1e-6,
+                          "sb": "yes", "hessian_approximation": cfg.ipopt_hessian}}
+        self.problem = problem
+        self.solver = casadi.nlpsol("nmpc_ipopt", "ipopt", nlp, opts)
+        self.lam_g = None
+
+    def solve(self, w0, p, first: bool) -> tuple[np.ndarray, bool, str, int]:
+        pr = self.problem
+        args = dict(x0=w0, p=p, lbx=pr.lbw, ubx=pr.ubw, lbg=pr.lbg, ubg=pr.ubg)
+        sol = self.solver(**args)
+        stats = self.solver.stats()
+        status = stats.get("return_status", "unknown")
+        ok = bool(stats.get("success", False)) or status == "Solved_To_Acceptable_Level"
+        return np.asarray(sol["x"]).ravel(), ok, status, int(stats.get("iter_count", 0))
+
+
+def _rti(problem, cfg):
+    if cfg.qp_solver in STAGED_QP_SOLVERS:
+        if problem.m == 0:
+            # without CBF rows hpipm stalled at its iteration limit on every QP (measured,
+            # even at upright rest), so the no-CBF ablation solves its QP with piqp
+            cfg = dataclasses.replace(cfg, qp_solver="piqp")
+        else:
+            from ballbot_control.nmpc.rti_staged import StagedRtiSolver
+            return StagedRtiSolver(problem, cfg)
+    from ballbot_control.nmpc.rti import RtiSolver
+    return RtiSolver(problem, cfg)
+
+
+SOLVERS = {"ipopt": IpoptSolver, "sqp_rti": _rti}
+#: QP solvers that need the stage-wise layout of :mod:`ballbot_control.nmpc.rti_staged`
+STAGED_QP_SOLVERS = ("hpipm",)
+
+
+def make_solver(problem: OcpProblem, cfg):
+    """The solver object named by ``cfg.solver``."""
+    return SOLVERS[cfg.solver](problem, cfg)
+
+
+def timed(fn, *args):
+    """``(fn(*args), wall seconds)``."""
+    t0 = time.perf_counter()
+    out = fn(*args)
+    return out, time.perf_counter() - t0

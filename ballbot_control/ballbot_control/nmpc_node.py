@@ -1,0 +1,397 @@
+"""nmpc_node: the CBF-NMPC (ballbot_control/nmpc.py) on the ROS graph.
+
+Subscribes ``ballbot/estimate`` (JointState: position q_hat_1, velocity q_hat_2, effort q_hat_3),
+``ballbot/obstacles`` (MarkerArray, :mod:`ballbot_msgs_py.obstacle_markers`) and the reference
+inputs of :mod:`ballbot_control.reference.inputs` (``ballbot/plan`` nav_msgs/Path, transient
+local, whose pose stamps are the times to be there; goal and cmd_vel). Publishes
+``ballbot/wheel_torque_cmd`` (JointState wheel_1..3, effort [N m], stamp = the estimate's),
+``ballbot/nmpc/predicted_path`` (nav_msgs/Path) and ``/diagnostics``.
+
+Timing (sim time, integer ns): the controller answers estimates whose stamp is on its control
+grid (``stamp % period == 0``); others are ignored. ``d_hat = q_hat_3 - f_known(q_hat_1,
+q_hat_2)`` is held over the horizon. Obstacles are predicted at constant velocity from each
+one's stamp. An exact repeat of the last answered stamp is a lockstep resend: the same command
+is published again. Until a plan arrives the robot balances where the first estimate was.
+
+Lockstep (``mode: lockstep``, default): before solving for t_k the node waits, bounded by
+``obstacle_timeout`` wall seconds, for the obstacle message stamped exactly t_k (when an
+obstacle publisher exists), so its inputs never depend on wall-clock timing; waiting is
+event-driven, never blocking the executor. The solver's ``time_budget`` is disabled in
+lockstep (a wall-clock test would break reproducibility) and applies in ``realtime`` mode.
+Malformed or non-finite messages are dropped with a rate-limited warning.
+
+Usage::
+
+    python -m ballbot_control.nmpc_node --params-file config/model.yaml \\
+        --params-file config/nmpc_node.yaml [-p nmpc.use_cbf:=false] [--ros-args -r __ns:=/r1]
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+import time
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
+from nav_msgs.msg import Path
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import JointState
+from visualization_msgs.msg import MarkerArray
+
+from ballbot_control.nmpc.controller import Nmpc, NmpcConfig, StateEstimate
+from ballbot_control.reference.trajectory import TimedPath
+from ballbot_control.reference.inputs import ReferenceInputs, ReferenceInputsConfig
+from ballbot_msgs_py import obstacle_markers, topics
+from ballbot_msgs_py.config import require
+from ballbot_msgs_py.conversions import (MessageError, diagnostic_array, diagnostic_status,
+                                         parse_state, path_msg, torque_cmd_msg)
+from ballbot_msgs_py.node_runtime import run_node
+from ballbot_msgs_py.qos import DIAGNOSTICS, STREAM
+from ballbot_sim.dynamics import BallbotModel, ModelParams
+
+NODE_NAME = "nmpc_node"
+NS = 1_000_000_000
+MODES = ("lockstep", "realtime")
+
+
+@dataclasses.dataclass(frozen=True)
+class NmpcNodeConfig:
+    """Parameters of nmpc_node (config/nmpc_node.yaml; the model from config/model.yaml).
+
+    Rates in Hz, times in s (``obstacle_timeout`` and ``time_budget`` in wall seconds).
+    """
+
+    model: ModelParams = dataclasses.field(default_factory=ModelParams)
+    nmpc: NmpcConfig = dataclasses.field(default_factory=NmpcConfig)
+    reference: ReferenceInputsConfig = dataclasses.field(default_factory=ReferenceInputsConfig)
+    control_rate: float = 50.0
+    mode: str = "lockstep"
+    obstacle_timeout: float = 0.5
+    time_budget: float = 0.012
+    diagnostics_period: float = 1.0
+    latency_compensation: bool = True
+    command_delay: float = 0.004
+    stale_after: float = 0.05
+    estimate_timeout: float = 0.1
+    obstacle_loss_timeout: float = 0.1
+    max_future: float = 1.0
+    frame_id: str = topics.ODOM_FRAME
+
+    def __post_init__(self):
+        require(0.0 < self.control_rate <= 1000.0, "control_rate",
+                f"must be in (0, 1000] Hz, got {self.control_rate}")
+        require(self.mode in MODES, "mode", f"must be one of {MODES}, got {self.mode!r}")
+        require(self.obstacle_timeout >= 0.0, "obstacle_timeout",
+                f"must be >= 0 s, got {self.obstacle_timeout}")
+        require(self.time_budget > 0.0, "time_budget", f"must be > 0 s, got {self.time_budget}")
+        require(0.0 <= self.command_delay < 1.0, "command_delay",
+                f"must be in [0, 1) s, got {self.command_delay}")
+        require(self.stale_after > 0.0, "stale_after",
+                f"must be > 0 s, got {self.stale_after}")
+        require(self.estimate_timeout > 0.0, "estimate_timeout",
+                f"must be > 0 s, got {self.estimate_timeout}")
+        require(self.obstacle_loss_timeout > 0.0, "obstacle_loss_timeout",
+                f"must be > 0 s, got {self.obstacle_loss_timeout}")
+        require(self.max_future > 0.0, "max_future", f"must be > 0 s, got {self.max_future}")
+        require(self.diagnostics_period > 0.0, "diagnostics_period",
+                f"must be > 0 s, got {self.diagnostics_period}")
+
+    @property
+    def period_ns(self) -> int:
+        return int(round(NS / self.control_rate))
+
+    def controller_config(self) -> NmpcConfig:
+        """The core's config with this node's control period and mode-dependent budget."""
+        budget = self.time_budget if self.mode == "realtime" else None
+        return self.nmpc.replace(control_period=self.period_ns / NS, time_budget=budget)
+
+
+BRAKE_DECELERATION = 0.5  # m/s^2 of the brake-and-hold reference
+
+
+def braking_reference(estimate: StateEstimate, deceleration: float) -> TimedPath:
+    """Decelerate along the current velocity at ``deceleration`` [m/s^2], then hold.
+
+    Sampled at 0.1 s, so the reference's velocity falls linearly to zero (no jump back to a
+    point already passed).
+    """
+    p, v = estimate.x[0:2], estimate.x[5:7]
+    speed = float(np.hypot(*v))
+    t0 = estimate.stamp_ns / NS
+    if speed < 1e-3:
+        return TimedPath([t0], p[None, :], float(estimate.x[4]))
+    t_stop = speed / deceleration
+    ts = np.linspace(0.0, t_stop, max(2, int(np.ceil(t_stop / 0.1)) + 1))
+    pts = p[None, :] + np.outer(ts - 0.5 * deceleration * ts ** 2 / speed, v)
+    return TimedPath(t0 + ts, pts, float(estimate.x[4]))
+
+
+class NmpcNode(Node):
+    """ROS wrapper of :class:`~ballbot_control.nmpc.controller.Nmpc`."""
+
+    def __init__(self, config: NmpcNodeConfig):
+        super().__init__(NODE_NAME, parameter_overrides=[
+            Parameter("use_sim_time", Parameter.Type.BOOL, True)])
+        self.config = config
+        self.model = BallbotModel(config.model)
+        self.controller = Nmpc(config.controller_config(), self.model)
+        self.period_ns = config.period_ns
+        self.reference = ReferenceInputs(self, config.reference)
+        self.cmd_pub = self.create_publisher(JointState, topics.WHEEL_TORQUE_CMD, STREAM)
+        self.path_pub = self.create_publisher(Path, topics.PREDICTED_PATH, STREAM)
+        self.diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, DIAGNOSTICS)
+        self.create_subscription(JointState, topics.ESTIMATE, self._on_estimate, STREAM)
+        self.create_subscription(MarkerArray, topics.OBSTACLES, self._on_obstacles, STREAM)
+        self.obstacles: dict[int, list] = {}        # stamp_ns -> obstacles (recent few)
+        self.latest_obstacles: tuple[int, list] = (-1, [])
+        self.pending: tuple[StateEstimate, float] | None = None
+        self.last: tuple[int, JointState] | None = None
+        self.result = None
+        self.counts = {"commands": 0, "resent": 0, "dropped_estimates": 0, "off_grid": 0,
+                       "dropped_obstacles": 0, "obstacle_timeouts": 0, "rejected_obstacles": 0}
+        self._next_diag_ns: int | None = None
+        # wall clock: the lockstep obstacle wait times out even while sim time stands still,
+        # and no timer callback rides on every /clock message
+        self._timer = self.create_timer(0.02, self._check_pending,
+                                        clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self._age_min = math.inf        # realtime: smallest (wall - stamp) seen [s]
+        self._solve_ema = 0.004         # realtime: running solve time [s]
+        self.counts["stale_estimates"] = 0
+        self.counts["future_estimates"] = 0
+        self.counts["future_obstacles"] = 0
+        self.counts["slack_steps"] = 0
+        # obstacle loss: since when (sim ns) the controller brakes and holds, and where
+        self._obstacles_seen = False
+        self._lost_since: int | None = None
+        self._hold = None
+        self._fallback_kind = "none"
+        self._fallback_reason = ""
+        self._fallback_since: int | None = None
+        self._slack_period_max = 0.0
+        # real time: start warm (the cold start's 30 SQP iterations outlast a control period)
+        self.controller.warm_up(keep=config.mode == "realtime")
+        cfg = self.controller.config
+        self.get_logger().info(
+            f"NMPC {cfg.solver}/{cfg.qp_solver}, horizon {cfg.horizon:g} s in {cfg.stages} x "
+            f"{cfg.step:g} s, control {config.control_rate:g} Hz, cbf {cfg.use_cbf}, "
+            f"disturbance compensation {cfg.use_disturbance_compensation}, {config.mode}")
+
+    def _warn(self, text: str) -> None:
+        self.get_logger().warning(text, throttle_duration_sec=1.0)
+
+    def _too_far_ahead(self, stamp_ns: int) -> bool:
+        """A stamp more than ``max_future`` s past both /clock and the newest accepted estimate
+        (one such message must not make every real one look out of order)."""
+        newest = max(self.get_clock().now().nanoseconds, self.last[0] if self.last else -1)
+        return newest >= 0 and stamp_ns > newest + int(self.config.max_future * NS)
+
+    # ---- inputs ---------------------------------------------------------------------------
+    def _on_obstacles(self, msg: MarkerArray) -> None:
+        try:
+            decoded = obstacle_markers.decode(msg)
+        except (AttributeError, IndexError, TypeError, ValueError) as exc:
+            self.counts["dropped_obstacles"] += 1
+            self._warn(f"dropped obstacle message: {exc}")
+            return
+        if decoded.rejected:
+            self.counts["rejected_obstacles"] += len(decoded.rejected)
+            self._warn(f"rejected {len(decoded.rejected)} obstacles: {decoded.rejected[0].reason}")
+        stamps = {ob.stamp_ns for ob in decoded.obstacles}
+        stamp = stamps.pop() if len(stamps) == 1 else None
+        if stamp is None:   # empty (or mixed) set: the markers' header stamp, if any
+            stamp = (msg.markers[0].header.stamp.sec * NS + msg.markers[0].header.stamp.nanosec
+                     if msg.markers else self.latest_obstacles[0])
+        if self._too_far_ahead(stamp):
+            self.counts["future_obstacles"] += 1
+            self._warn(f"dropped obstacle message stamped {stamp} ns: more than "
+                       f"{self.config.max_future:g} s in the future")
+            return
+        self._obstacles_seen = True
+        if self._lost_since is not None:
+            self.get_logger().info(f"obstacles back at {stamp} ns: leaving brake_and_hold")
+            self._lost_since, self._hold = None, None
+        if stamp >= self.latest_obstacles[0]:
+            self.latest_obstacles = (stamp, decoded.obstacles)
+        self.obstacles[stamp] = decoded.obstacles
+        while len(self.obstacles) > 8:
+            del self.obstacles[min(self.obstacles)]
+        if self.pending is not None and self.pending[0].stamp_ns in self.obstacles:
+            self._solve(self.pending[0], self.obstacles[self.pending[0].stamp_ns])
+
+    def _on_estimate(self, msg: JointState) -> None:
+        try:
+            stamp, q, qd, q3 = parse_state(msg, 5)
+        except MessageError as exc:
+            self.counts["dropped_estimates"] += 1
+            self._warn(f"dropped estimate: {exc}")
+            return
+        if stamp % self.period_ns:
+            self.counts["off_grid"] += 1
+            return
+        if self.last is not None and stamp == self.last[0]:
+            self.cmd_pub.publish(self.last[1])          # lockstep resend
+            self.counts["resent"] += 1
+            return
+        if self.pending is not None and stamp == self.pending[0].stamp_ns:
+            return                                      # still waiting for its obstacles
+        if self._too_far_ahead(stamp):
+            self.counts["future_estimates"] += 1
+            self._warn(f"dropped estimate stamped {stamp} ns: more than "
+                       f"{self.config.max_future:g} s in the future")
+            return
+        if self.last is not None and stamp < self.last[0]:
+            self.counts["dropped_estimates"] += 1
+            self._warn(f"dropped out-of-order estimate at {stamp} ns (last {self.last[0]} ns)")
+            return
+        x = np.concatenate([q, qd])
+        d_hat = q3 - self.model.known_acceleration(x)
+        estimate = StateEstimate(stamp, x, d_hat)
+        if self.config.mode == "realtime" and self._obstacles_seen and self._lost_since is None \
+                and self.get_clock().now().nanoseconds - self.latest_obstacles[0] \
+                > int(self.config.obstacle_loss_timeout * NS):
+            self._obstacles_lost(stamp)
+        if self.config.mode == "lockstep" and stamp not in self.obstacles \
+                and self._lost_since is None and self.count_publishers(topics.OBSTACLES) > 0:
+            self.pending = (estimate, time.monotonic() + self.config.obstacle_timeout)
+            return
+        self._solve(estimate, self.obstacles.get(stamp, self.latest_obstacles[1]))
+
+    def _check_pending(self) -> None:
+        if self.pending is not None and time.monotonic() >= self.pending[1]:
+            estimate = self.pending[0]
+            self.counts["obstacle_timeouts"] += 1
+            self._warn(f"no obstacle message stamped {estimate.stamp_ns} ns within "
+                       f"{self.config.obstacle_timeout:g} s; using the latest "
+                       f"({self.latest_obstacles[0]} ns)")
+            if self._obstacles_seen:
+                self._obstacles_lost(estimate.stamp_ns)
+            self._solve(estimate, self.latest_obstacles[1])
+
+    def _obstacles_lost(self, stamp_ns: int) -> None:
+        """No obstacle picture any more: brake and hold where we are, keeping the last obstacles
+        (predicted at constant velocity) in the problem, until a new obstacle message comes."""
+        self._lost_since = stamp_ns
+        self.get_logger().warning(
+            f"obstacle messages lost at {stamp_ns} ns (last {self.latest_obstacles[0]} ns): "
+            "brake_and_hold with the last obstacles")
+
+    # ---- the control step -----------------------------------------------------------------
+    def _realtime_delay(self, stamp_ns: int) -> float | None:
+        """Real time: the expected delay [s] from ``stamp_ns`` until the torque acts, or None
+        when the estimate is stale (it waited behind a slow solve; a newer one is queued).
+
+        ``age = wall - stamp`` holds a clock offset plus the transport latency; its running
+        floor is the best-case latency, ``age - floor`` the extra lag of this estimate. The
+        floor creeps up by 2 ms per control step, so a sim that runs persistently behind the
+        wall clock (a loaded machine) is absorbed within a few steps; only a sudden backlog
+        counts as stale.
+        """
+        age = time.monotonic() - stamp_ns / NS
+        self._age_min = min(self._age_min + 0.002, age)
+        lag = age - self._age_min
+        if lag > self.config.stale_after:
+            return None
+        if not self.config.latency_compensation:
+            return 0.0
+        return min(self.config.command_delay + lag + self._solve_ema, self.period_ns / NS)
+
+    def _solve(self, estimate: StateEstimate, obstacles) -> None:
+        self.pending = None
+        reference = self.reference.current(estimate.stamp_ns, estimate.x[:5])
+        if self._lost_since is not None:
+            if self._hold is None:
+                self._hold = braking_reference(estimate, BRAKE_DECELERATION)
+            reference = self._hold
+        delay = 0.0
+        stale_reason = ""
+        if self.config.mode == "realtime":
+            behind = self.get_clock().now().nanoseconds - estimate.stamp_ns
+            if behind > int(self.config.estimate_timeout * NS):
+                stale_reason = f"stale estimate: {behind / 1e6:.0f} ms behind /clock"
+            else:
+                delay = self._realtime_delay(estimate.stamp_ns)
+                if delay is None:
+                    stale_reason = "stale estimate: behind its latency floor (real time)"
+        if stale_reason:
+            self.counts["stale_estimates"] += 1
+            result = self.controller.fallback_step(estimate, stale_reason)
+        else:
+            result = self.controller.step(estimate, reference, obstacles, delay=delay)
+            self._solve_ema += 0.1 * (result.solve_time - self._solve_ema)
+        self.result = result
+        # a solver/stale fallback names itself; brake_and_hold is the mode of a normal solve
+        kind = result.fallback
+        if kind == "none" and self._lost_since is not None:
+            kind = "brake_and_hold"
+        if kind != "none":
+            if self._fallback_since is None or kind != self._fallback_kind:
+                self._fallback_since = (self._lost_since if kind == "brake_and_hold"
+                                        else estimate.stamp_ns)
+            self._fallback_reason = (f"obstacle messages lost at {self._lost_since} ns"
+                                     if kind == "brake_and_hold" else result.status)
+        else:
+            self._fallback_since = None
+        self._fallback_kind = kind
+        if math.isfinite(result.slack_max) and result.slack_max > 1e-6:
+            self.counts["slack_steps"] += 1
+            self._slack_period_max = max(self._slack_period_max, result.slack_max)
+        cmd = torque_cmd_msg(estimate.stamp_ns, result.u)
+        self.cmd_pub.publish(cmd)
+        self.last = (estimate.stamp_ns, cmd)
+        self.counts["commands"] += 1
+        states = result.states
+        # built only when someone listens (RViz, a recorder): it costs the controller's core
+        if self.path_pub.get_subscription_count() > 0 and np.all(np.isfinite(states)):
+            dt_ns = int(round(self.controller.problem.dt * NS))
+            times = [estimate.stamp_ns + k * dt_ns for k in range(states.shape[0])]
+            self.path_pub.publish(path_msg(times, states[:, 0:2], self.config.frame_id,
+                                           estimate.stamp_ns))
+        if result.fallback != "none":
+            self._warn(f"NMPC fallback '{result.fallback}' at {estimate.stamp_ns} ns: "
+                       f"{result.status}")
+        self._maybe_diagnostics(estimate.stamp_ns)
+
+    def _maybe_diagnostics(self, stamp_ns: int) -> None:
+        period = int(round(self.config.diagnostics_period * NS))
+        if self._next_diag_ns is not None and stamp_ns < self._next_diag_ns:
+            return
+        self._next_diag_ns = (stamp_ns // period + 1) * period
+        r = self.result
+        values = dict(self.counts)
+        values.update({"solve_time": r.solve_time, "status": r.status, "success": r.success,
+                       "iterations": r.iterations, "min_h": r.min_h,
+                       # the largest slack since the last diagnostics, so none is missed
+                       "slack_max": max(self._slack_period_max,
+                                        r.slack_max if math.isfinite(r.slack_max) else 0.0),
+                       "active_obstacles": r.active_obstacles, "fallback": self._fallback_kind,
+                       "fallback_reason": self._fallback_reason,
+                       "fallback_since_ns": (-1 if self._fallback_since is None
+                                             else self._fallback_since),
+                       "fallback_count": r.fallback_count, "solver": self.controller.config.solver,
+                       # QPs that hpipm did not solve and piqp answered (stage-wise layout)
+                       "qp_backup_solves": getattr(self.controller.solver, "backup_solves", 0),
+                       "stamp_ns": stamp_ns})
+        values.update(self.reference.diagnostic_values())
+        self._slack_period_max = 0.0
+        level = "OK" if r.success and self._fallback_kind == "none" else "WARN"
+        if r.slack_max > 1e-6 and math.isfinite(r.slack_max):
+            level = "WARN"
+        status = diagnostic_status(f"{self.get_fully_qualified_name()}: cbf-nmpc", values, level=level,
+                                   message=r.status, hardware_id="ballbot")
+        self.diag_pub.publish(diagnostic_array(stamp_ns, [status]))
+
+
+def make_node(config: NmpcNodeConfig, ros_args: list[str]) -> NmpcNode:
+    return NmpcNode(config)
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run_node(NODE_NAME, __doc__.splitlines()[0], NmpcNodeConfig, make_node, argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,304 @@
+"""Record live topics into a rosbag2 MCAP bag (rclpy side of :mod:`bag_writer`).
+
+:class:`BagRecorder` attaches to any node: it subscribes with ``raw=True`` to the chosen topics
+(or all of them), polls the graph every ``poll_interval`` seconds for new ones, records each
+topic's offered QoS (``get_publishers_info_by_topic``) and type hash into its channel, and writes
+the serialized bytes untouched as they arrive. ``logTime`` is the middleware receive time (the
+node's sim time under ``use_sim_time``), ``publishTime`` the publisher's source timestamp.
+
+A topic is subscribed once it has a publisher, so its QoS is known: reliable if every publisher
+offers reliable (else best effort), transient-local if every publisher does, keep-last ``depth``
+(1000 by default). Types that cannot be imported are skipped with one warning.
+
+Throughput: each subscription callback also drains everything else already queued on its
+subscription (``take_message`` until empty), so one executor wake-up handles a burst. rclpy's
+EventsExecutor (rclpy 7.1.6) fails with ``SystemError`` on callbacks that take the message info,
+which ``publishTime`` needs, so the default executor is the single-threaded one;
+``with_message_info=False`` gives one-argument callbacks that work under the EventsExecutor
+(then ``logTime`` is the callback time and ``publishTime`` equals it).
+
+:func:`run_recorder` owns an rclpy context and spins until stopped, for the CLI (``orchestrate.py
+record``) and for anyone who wants a recorder in-process.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+from ballbot_msgs_py.bag.writer import DEFAULT_CHUNK_SIZE, DEFAULT_FLUSH_INTERVAL, BagWriter
+from ballbot_msgs_py.errors import BagError
+from ballbot_msgs_py.node_runtime import install_stop_handlers, restore_handlers
+
+
+def _stderr(line: str) -> None:
+    print(line, file=sys.stderr, flush=True)
+
+
+@dataclass
+class RecorderOptions:
+    """What to record and how. ``topics`` empty and ``all_topics`` False records nothing."""
+
+    output: Path
+    topics: list[str] = field(default_factory=list)
+    all_topics: bool = False
+    include_hidden: bool = False
+    exclude: str | None = None          # regular expression on topic names
+    use_sim_time: bool = False
+    duration: float | None = None       # wall seconds, None = until stopped
+    chunk_size: int = DEFAULT_CHUNK_SIZE
+    flush_interval: float = DEFAULT_FLUSH_INTERVAL
+    compression: str | None = None
+    poll_interval: float = 0.5
+    depth: int = 1000
+
+
+@dataclass
+class _Topic:
+    name: str
+    type: str
+    record: object
+    subscription: object = None
+    received: int = 0
+
+
+class BagRecorder:
+    """Record topics seen by ``node`` into a new bag. Call :meth:`close` to finalize it.
+
+    ``node`` must be spun by an executor in one thread (the callbacks write to the bag).
+    """
+
+    def __init__(self, node, options: RecorderOptions, *, log: Callable[[str], None] = _stderr,
+                 with_message_info: bool = True):
+        self.node = node
+        self.options = options
+        self.log = log
+        self.with_message_info = with_message_info
+        self._exclude = re.compile(options.exclude) if options.exclude else None
+        self._wanted = {self._resolve(t) for t in options.topics}
+        self.writer = BagWriter(options.output, chunk_size=options.chunk_size,
+                                flush_interval=options.flush_interval,
+                                compression=options.compression)
+        self.topics: dict[str, _Topic] = {}
+        self._skipped: set[str] = set()
+        self._lock = threading.Lock()
+        self._closed = False
+        self._error: BaseException | None = None
+        self._waiting_for_clock = options.use_sim_time
+        self._discovery_timer = node.create_timer(options.poll_interval, self.discover)
+        self._flush_timer = node.create_timer(max(0.05, options.flush_interval / 2),
+                                              self._poll_writer)
+        self.log(f"record: writing {self.writer.mcap_path}")
+        self.discover()
+
+    # -- topic selection ----------------------------------------------------------------------
+    def _resolve(self, name: str) -> str:
+        try:
+            return self.node.resolve_topic_name(name)
+        except Exception:  # noqa: BLE001 - older rclpy, or an invalid name (reported later)
+            return name if name.startswith("/") else "/" + name
+
+    def _selected(self, name: str) -> bool:
+        if self._wanted and name in self._wanted:
+            return True
+        if not self.options.all_topics:
+            return False
+        if self._exclude is not None and self._exclude.search(name):
+            return False
+        if not self.options.include_hidden:
+            from rclpy.topic_or_service_is_hidden import topic_or_service_is_hidden
+            if topic_or_service_is_hidden(name):
+                return False
+        return True
+
+    def discover(self) -> None:
+        """Subscribe to selected topics that have appeared since the last call."""
+        if self._closed:
+            return
+        if self._waiting_for_clock:
+            if self.node.get_clock().now().nanoseconds == 0:
+                return
+            self._waiting_for_clock = False
+            self.log("record: sim time /clock found, recording")
+        from ballbot_msgs_py.bag.ros_types import import_message_class
+
+        for name, types in self.node.get_topic_names_and_types():
+            if name in self.topics or name in self._skipped or not self._selected(name):
+                continue
+            infos = self.node.get_publishers_info_by_topic(name)
+            infos = [i for i in infos if i.node_name != self.node.get_name()
+                     or i.node_namespace != self.node.get_namespace()]
+            if not infos:
+                continue  # wait for a publisher, so that its offered QoS is known
+            type_name = types[0]
+            if len(types) > 1:
+                self.log(f"record: warning: {name} has several types {types}; recording {type_name}")
+            cls = import_message_class(type_name)
+            if cls is None:
+                self._skipped.add(name)
+                self.log(f"record: warning: skipping {name}: type {type_name} is not installed")
+                continue
+            self._subscribe(name, type_name, cls, infos)
+
+    def _subscribe(self, name: str, type_name: str, cls, infos) -> None:
+        from ballbot_msgs_py.bag.ros_types import describe_qos, profile_from_qos, qos_from_offers
+
+        profiles = [profile_from_qos(i.qos_profile) for i in infos]
+        type_hash = ""
+        for i in infos:
+            h = str(getattr(i, "topic_type_hash", "") or "")
+            if h.startswith("RIHS"):
+                type_hash = h
+                break
+        with self._lock:
+            record = self.writer.add_topic(name, type_name, offered_qos_profiles=profiles,
+                                           type_hash=type_hash)
+        topic = _Topic(name, type_name, record)
+        qos = qos_from_offers(profiles, self.options.depth)
+        callback = self._make_callback(topic)
+        topic.subscription = self.node.create_subscription(cls, name, callback, qos, raw=True)
+        self.topics[name] = topic
+        self.log(f"record: subscribed to {name} [{type_name}] ({describe_qos(qos)})")
+
+    def _make_callback(self, topic: _Topic):
+        writer = self.writer
+        record = topic.record
+        clock = self.node.get_clock()
+        sim = self.options.use_sim_time
+        lock = self._lock
+
+        def write(data: bytes, info: dict | None) -> None:
+            if info is None:
+                now = clock.now().nanoseconds if sim else time.time_ns()
+                log_time = publish_time = now
+            else:
+                log_time = clock.now().nanoseconds if sim else info["received_timestamp"]
+                publish_time = info["source_timestamp"]
+            with lock:
+                if not self._closed:
+                    writer.write(record, data, log_time, publish_time)
+                    topic.received += 1
+
+        def drain() -> None:
+            sub = topic.subscription
+            if sub is None:
+                return
+            handle = sub.handle
+            with handle:
+                while True:
+                    taken = handle.take_message(sub.msg_type, True)
+                    if taken is None:
+                        return
+                    write(taken[0], taken[1])
+
+        def guarded(data, info) -> None:
+            if self._error is not None:
+                return
+            try:
+                write(data, info)
+                if info is not None:
+                    drain()
+            except Exception as exc:  # noqa: BLE001 - e.g. a full disk: the spin loop stops
+                self._error = exc
+
+        if self.with_message_info:
+            def callback(data, info):
+                guarded(data, info)
+        else:
+            def callback(data):
+                guarded(data, None)
+        return callback
+
+    def _poll_writer(self) -> None:
+        with self._lock:
+            if not self._closed:
+                self.writer.poll()
+
+    # -- results ------------------------------------------------------------------------------
+    @property
+    def error(self) -> BaseException | None:
+        """The exception a callback raised (e.g. a full disk), if any."""
+        return self._error
+
+    def counts(self) -> dict[str, int]:
+        return {name: t.received for name, t in self.topics.items()}
+
+    def close(self) -> dict:
+        """Stop subscribing and finalize the bag; return its metadata. Idempotent."""
+        with self._lock:
+            if self._closed:
+                return self.writer.metadata()
+            self._closed = True
+        for timer in (self._discovery_timer, self._flush_timer):
+            try:
+                self.node.destroy_timer(timer)
+            except Exception:  # noqa: BLE001 - node already destroyed
+                pass
+        for t in self.topics.values():
+            if t.subscription is not None:
+                try:
+                    self.node.destroy_subscription(t.subscription)
+                except Exception:  # noqa: BLE001
+                    pass
+                t.subscription = None
+        meta = self.writer.close()
+        self.log(f"record: wrote {meta['message_count']} message(s) on "
+                 f"{len(meta['topics_with_message_count'])} topic(s) to {self.options.output}")
+        return meta
+
+
+def run_recorder(options: RecorderOptions, stop: threading.Event | None = None, *,
+                 log: Callable[[str], None] = _stderr, install_signal_handlers: bool = True,
+                 ros_args: list[str] | None = None) -> dict:
+    """Record in this process until ``stop`` is set, SIGINT/SIGTERM or ``options.duration``.
+
+    Owns its own rclpy context. Returns the bag metadata. Raises BagError for bag problems.
+    """
+
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+    from rclpy.signals import SignalHandlerOptions
+
+    stop = stop or threading.Event()
+    previous = install_stop_handlers(stop, install_signal_handlers)
+    context = rclpy.Context()
+    rclpy.init(args=["bag_recorder"] + list(ros_args or []), context=context,
+               signal_handler_options=SignalHandlerOptions.NO)
+    recorder = None
+    node = None
+    executor = None
+    try:
+        overrides = [Parameter("use_sim_time", value=True)] if options.use_sim_time else []
+        node = rclpy.create_node(f"ballbot_bag_recorder_{os.getpid()}", context=context,
+                                 enable_rosout=False, start_parameter_services=False,
+                                 parameter_overrides=overrides)
+        recorder = BagRecorder(node, options, log=log)
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        deadline = None if options.duration is None else time.monotonic() + options.duration
+        while not stop.is_set():
+            if deadline is not None and time.monotonic() >= deadline:
+                break
+            executor.spin_once(timeout_sec=0.1)
+            if recorder.error is not None:
+                exc = recorder.error
+                reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else exc
+                raise BagError(f"recording failed: {reason}")
+    except KeyboardInterrupt:
+        pass
+    finally:
+        meta = recorder.close() if recorder is not None else None
+        if executor is not None:
+            executor.shutdown(timeout_sec=1.0)
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown(context=context)
+        restore_handlers(previous)
+    return meta

@@ -1,0 +1,450 @@
+"""``orchestrate.py run``: start the graph of one scenario, watch it, stop it, summarize it.
+
+Order of events:
+
+1. Validate the scenario and options (one line and exit 2 on any problem).
+2. Start the orchestrator's own node (:class:`~ballbot_msgs_py.orchestrator.run_monitor.RunMonitor`): it
+   publishes each robot's plan and the scenario text, latched.
+3. With ``--bag``, start the recorder and give it a moment to come up.
+4. Start, per robot, the obstacle node, the ESO and the controller, and wait until each
+   controller subscribes to its plan. Then start the simulator, which drives sim time.
+5. Watch: the simulator's clean exit (exit code 0 at the end of ``duration``) ends the run. Any
+   other child's exit, or the simulator's with a non-zero code, is a failure: the node and its
+   exit code are named. Ctrl-C or SIGTERM stop the run.
+6. Stop the nodes, then the recorder (which finalizes the bag), write ``summary.json``.
+
+Exit codes: 0 completed with every node healthy (collision or not), 1 a node died or failed to
+start, 2 bad input, 130 interrupted.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+
+from ballbot_msgs_py import topics
+from ballbot_msgs_py.errors import BallbotError, ConfigError
+from ballbot_msgs_py.params import read_yaml_file
+from ballbot_msgs_py.orchestrator.supervisor import Supervisor, describe_exit
+
+from ballbot_msgs_py.resources import config_dir, package_roots
+
+CONFIG = config_dir()
+EXIT_OK, EXIT_NODE_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
+NODE_NAMES = ("sim_node", "eso_node", "nmpc_node", "obstacles_node")
+MODULES = {"sim_node": "ballbot_sim.sim_node", "eso_node": "ballbot_control.eso_node",
+           "nmpc_node": "ballbot_control.nmpc_node",
+           "obstacles_node": "ballbot_obstacles.obstacles_node"}
+#: The controller reports every solve (one status per control step at 50 Hz) for the summary.
+NMPC_DIAGNOSTICS_PERIOD = 0.02
+#: Nodes that read the plant model (config/model.yaml); the obstacle node does not.
+MODEL_NODES = ("sim_node", "eso_node", "nmpc_node")
+#: Velocity factor on the other robots as obstacles (obstacles_node tracked_velocity_scale).
+TRACKED_VELOCITY_SCALE = 0.5
+DISCOVERY_RANGES = ("LOCALHOST", "SUBNET", "SYSTEM_DEFAULT", "OFF")
+READY_TIMEOUT_S = 60.0
+
+
+@dataclasses.dataclass(frozen=True)
+class RunOptions:
+    """Options of one run (the ``run`` subcommand's flags)."""
+
+    scenario_path: str
+    bag: str | None = None
+    out: str | None = None
+    realtime: bool = False
+    no_cbf: bool = False
+    no_disturbance_compensation: bool = False
+    params: str | None = None
+    domain_id: int | None = None
+    duration: float | None = None
+    discovery_range: str = "LOCALHOST"
+    progress: bool | None = None      # None: only on a TTY
+    quiet: bool = False
+
+
+def check_params_file(path: str) -> None:
+    """Refuse a ``--params`` file that does not exist or addresses no known node."""
+    data = read_yaml_file(path)
+    if data is None:
+        return
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: expected 'node_name: ros__parameters:' mappings")
+    for key in data:
+        name = str(key).rstrip("/").rsplit("/", 1)[-1]
+        if str(key) != "/**" and name not in NODE_NAMES and name != "**":
+            raise ConfigError(f"{path}: {key}: unknown node (known: {', '.join(NODE_NAMES)})")
+
+
+def sim_overrides(scenario, duration: float, mode: str) -> list[str]:
+    """The simulator's parameters from the scenario: plants, initial states, disturbance."""
+    specs = scenario.robot_specs
+    out = [f"mode:={mode}", f"duration:={float(duration)!r}",
+           f"disturbance:={scenario.disturbance}"]
+    if len(specs) == 1 and not specs[0].namespace:
+        out.append(f"initial_state:={json.dumps([float(v) for v in specs[0].initial_state])}")
+    else:
+        out.append(f"robot_namespaces:={json.dumps([s.namespace.strip('/') for s in specs])}")
+        out.append("initial_states:=" + json.dumps(
+            [float(v) for s in specs for v in s.initial_state]))
+    return out
+
+
+def node_argv(node: str, namespace: str, options: RunOptions, scenario_path: str,
+              duration: float, others: tuple = (), scenario=None) -> list[str]:
+    """Command line of one node: model + node parameter files, overrides, namespace.
+
+    ``others`` are the other robots' RobotSpecs: the obstacle node tracks their ``ballbot/odom``.
+    """
+    argv = [sys.executable, "-m", MODULES[node]]
+    if node in MODEL_NODES:
+        argv += ["--params-file", str(CONFIG / "model.yaml")]
+    own = CONFIG / f"{node}.yaml"
+    if own.exists():
+        argv += ["--params-file", str(own)]
+    if options.params:
+        argv += ["--params-file", str(Path(options.params).resolve())]
+    overrides: list[str] = []
+    mode = "realtime" if options.realtime else "lockstep"
+    if node == "sim_node":
+        overrides += sim_overrides(scenario, duration, mode)
+        # the monitor (and the recorder) must be matched before t = 0, or a bag or the
+        # summary would start a few instants late, depending on the machine's load
+        overrides.append(f"min_ground_truth_subscribers:={2 if options.bag else 1}")
+        # /clock of t = 0 must reach the obstacle node (its own subscription and its time
+        # source) and each controller's time source, or the controller waits 0.5 s for the
+        # obstacles of t = 0 (seen); the recorder records /clock too
+        robots = len(scenario.robot_specs)
+        overrides.append(f"min_clock_subscribers:={3 * robots + (1 if options.bag else 0)}")
+    elif node == "eso_node":
+        # estimates (and odom) at the control rate: the controller uses no others, and each
+        # extra estimate costs the whole chain (lockstep paper_moving RTF 1.37 at 100 Hz
+        # estimates, 1.58 at 50 Hz, measured)
+        overrides += [f"mode:={mode}", "estimate_rate:=50.0"]
+    elif node == "obstacles_node":
+        overrides += [f"scenario_file:={scenario_path}"]
+        if others:
+            odoms = [f"/{o.namespace.strip('/')}/{topics.ODOM}" for o in others]
+            overrides += [f"tracked_odometry_topics:={json.dumps(odoms)}",
+                          f"tracked_radii:={json.dumps([float(o.radius) for o in others])}",
+                          # The other robot avoids this one too: predicting its full (evasive)
+                          # velocity made both swerve ever harder (seen: 0.05 m apart, 2 m/s
+                          # swerves); each robot takes half of the responsibility instead.
+                          f"tracked_velocity_scale:={TRACKED_VELOCITY_SCALE!r}"]
+    elif node == "nmpc_node":
+        spec = next((s for s in scenario.robot_specs if s.namespace == namespace), None)
+        overrides += [f"mode:={mode}", f"diagnostics_period:={NMPC_DIAGNOSTICS_PERIOD!r}"]
+        if spec is not None:
+            # The CBF keeps radius + this from each obstacle: the static ones and, in a
+            # multi-robot run, the other robots (tracked with their own radius), so the sum.
+            overrides.append(f"nmpc.robot_radius:={float(spec.radius)!r}")
+        if namespace:
+            # A namespaced robot listens to its own goal (/robot1/goal_pose), not the global one.
+            overrides.append("reference.goal_topic:=goal_pose")
+        if options.no_cbf:
+            overrides.append("nmpc.use_cbf:=false")
+        if options.no_disturbance_compensation:
+            overrides.append("nmpc.use_disturbance_compensation:=false")
+    for item in overrides:
+        argv += ["-p", item]
+    if namespace:
+        argv += ["--ros-args", "-r", f"__ns:=/{namespace.strip('/')}"]
+    return argv
+
+
+#: niceness of the recorder in a run (the nodes run at the orchestrator's own)
+RECORDER_NICE = 10
+
+
+def recorder_argv(bag_dir: str) -> list[str]:
+    """The recorder of the bag issue, recording every topic."""
+    return [sys.executable, "-m", "ballbot_msgs_py.orchestrator.main", "record", "-o", bag_dir, "--all",
+            "--poll-interval", "0.1"]
+
+
+def child_env(options: RunOptions) -> dict[str, str]:
+    """Environment of every child (and of the orchestrator's own node)."""
+    env = dict(os.environ)
+    if options.domain_id is not None:
+        env["ROS_DOMAIN_ID"] = str(options.domain_id)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = options.discovery_range
+    env.pop("ROS_LOCALHOST_ONLY", None)
+    env["PYTHONUNBUFFERED"] = "1"
+    env["PYTHONPATH"] = os.pathsep.join([*map(str, package_roots()), env.get("PYTHONPATH", "")])
+    return env
+
+
+class _Stop:
+    """Set by SIGINT/SIGTERM."""
+
+    def __init__(self):
+        self.signum: int | None = None
+
+    def __call__(self, signum, _frame):
+        self.signum = signum
+
+
+def _say(options: RunOptions, text: str) -> None:
+    if not options.quiet:
+        print(text, file=sys.stderr, flush=True)
+
+
+def run(options: RunOptions) -> int:
+    """Run one scenario; return the process exit code (see the module docstring)."""
+    from ballbot_msgs_py.scenario import load_scenario
+    try:
+        scenario = load_scenario(options.scenario_path)
+        if options.params:
+            check_params_file(options.params)
+        if options.duration is not None and not options.duration > 0:
+            raise ConfigError(f"--duration: must be > 0 s, got {options.duration}")
+        if options.domain_id is not None and not 0 <= options.domain_id <= 232:
+            raise ConfigError(f"--domain-id: must be in 0..232, got {options.domain_id}")
+        if options.discovery_range not in DISCOVERY_RANGES:
+            raise ConfigError(f"--discovery-range: must be one of {', '.join(DISCOVERY_RANGES)}")
+        if options.bag and Path(options.bag).exists() and any(Path(options.bag).iterdir()):
+            raise ConfigError(f"--bag: {options.bag} exists and is not empty")
+    except BallbotError as exc:
+        print(f"orchestrate.py run: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    scenario_path = str(Path(options.scenario_path).resolve())
+    duration = options.duration if options.duration is not None else scenario.duration
+    env = child_env(options)
+    os.environ.update({k: env[k] for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE")
+                       if k in env})
+    out_dir = Path(options.out) if options.out else None
+    if out_dir is not None:
+        log_dir = out_dir / "logs"
+    elif options.bag:
+        log_dir = Path(options.bag).parent / (Path(options.bag).name + "_logs")
+    else:
+        log_dir = Path(os.environ.get("TMPDIR", "/tmp")) / f"ballbot_run_{os.getpid()}"
+    stop = _Stop()
+    old = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        return _run(scenario, scenario_path, duration, options, env, out_dir, log_dir, stop)
+    finally:
+        for s, handler in old.items():
+            signal.signal(s, handler)
+
+
+def _run(scenario, scenario_path, duration, options, env, out_dir, log_dir, stop) -> int:
+    import rclpy
+    from rclpy.signals import SignalHandlerOptions
+
+    from ballbot_msgs_py.node_runtime import make_executor
+
+    from ballbot_msgs_py.analysis.run_metrics import build_summary
+    from ballbot_msgs_py.orchestrator.run_monitor import RunMonitor
+
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+    monitor = RunMonitor(scenario, Path(scenario_path).read_text())
+    # the EventsExecutor: the monitor took 30 % of a core on the single-threaded one, next to
+    # nodes that need the CPU (2 cores here)
+    executor = make_executor()
+    executor.add_node(monitor)
+    spinning = threading.Event()
+    spinning.set()
+
+    def spin() -> None:
+        while spinning.is_set():
+            executor.spin_once(timeout_sec=0.05)
+
+    spinner = threading.Thread(target=spin, daemon=True)
+    spinner.start()
+    sup = Supervisor(log_dir, env=env, cwd=Path.cwd())
+    recorder = None
+    nodes = []
+    failure: str | None = None
+    interrupted = False
+    wall0 = time.monotonic()
+    t_sim_start = None
+    try:
+        if options.bag:
+            # below the nodes: a chunk write must not delay a command (real-time soak: 19
+            # deadline misses in 600 s with the recorder at the nodes' priority)
+            recorder = sup.start("recorder", recorder_argv(options.bag), nice=RECORDER_NICE)
+            failure = _wait_recorder(monitor, recorder, stop)
+        specs = scenario.robot_specs
+
+        def start_nodes(kinds):
+            for i, spec in enumerate(specs):
+                others = tuple(o for j, o in enumerate(specs) if j != i)
+                for node in kinds:
+                    name = f"{spec.namespace}/{node}" if spec.namespace else node
+                    nodes.append(sup.start(name, node_argv(node, spec.namespace, options,
+                                                           scenario_path, duration, others,
+                                                           scenario)))
+        # Controllers and ESOs first (the controllers hold their plans, and discovery between
+        # ESO and controller is done before sim time starts: an ESO started after the sim
+        # once left t = 0 unanswered for 2.5 s), then the sim. The sim also waits for the
+        # monitor and the recorder (min_ground_truth_subscribers), and re-sends t = 0 until
+        # the chain answers.
+        if failure is None:
+            start_nodes(("obstacles_node", "nmpc_node", "eso_node"))
+            failure = _wait_ready(monitor, scenario, sup, stop)
+        sim = None
+        if failure is None and stop.signum is None:
+            sim = sup.start("sim_node", node_argv("sim_node", "", options, scenario_path,
+                                                  duration, scenario=scenario))
+            nodes.append(sim)
+            t_sim_start = time.monotonic()
+            _say(options, f"run {scenario.name}: {len(sup.children)} processes, "
+                          f"{duration:g} s of sim time, "
+                          f"{'real time' if options.realtime else 'lockstep'}; logs in {log_dir}")
+            failure = _watch(monitor, sup, sim, stop, options, t_sim_start)
+        interrupted = stop.signum is not None and failure is None
+        time.sleep(0.3)                     # let the last ground truth arrive
+    finally:
+        t_end = time.monotonic()
+        # Everyone at once (bounded exit time); the recorder gets longer to finalize the bag.
+        sup.stop_all(timeout=1.5, order=list(reversed(nodes)) + ([recorder] if recorder else []),
+                     timeouts={"recorder": 3.0})
+        # Wall time of the simulation itself: from the first ground truth (after the nodes'
+        # start-up and compilation) to the simulator's exit.
+        start = monitor.first_truth_wall or t_sim_start or wall0
+        wall = max(t_end - start, 0.0)
+        truth, est, diags = monitor.snapshot()
+        spinning.clear()
+        spinner.join(timeout=2.0)
+        executor.shutdown()
+        monitor.destroy_node()
+        rclpy.try_shutdown()
+    summary = build_summary(scenario, truth, est, diags, wall)
+    summary["total_wall_time_s"] = time.monotonic() - wall0
+    summary["status"] = "failed" if failure else ("interrupted" if interrupted else "completed")
+    summary["mode"] = "realtime" if options.realtime else "lockstep"
+    summary["cbf"] = not options.no_cbf
+    summary["disturbance_compensation"] = not options.no_disturbance_compensation
+    if failure:
+        summary["failure"] = failure
+    if out_dir is not None:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    if options.progress is not False and sys.stderr.isatty():
+        print(file=sys.stderr)
+    if not options.quiet:
+        print(format_table(summary))
+    if failure:
+        print(f"orchestrate.py run: error: {failure}", file=sys.stderr)
+        return EXIT_NODE_FAILED
+    if interrupted:
+        print("orchestrate.py run: interrupted; nodes stopped"
+              + (", bag finalized" if options.bag else ""), file=sys.stderr)
+        return EXIT_INTERRUPTED
+    return EXIT_OK
+
+
+def _death(child) -> str:
+    tail = child.log_tail(3)
+    text = f"node {child.name} died ({describe_exit(child.poll())})"
+    return text + (f"; last log lines:\n{tail}" if tail else "")
+
+
+def _wait_recorder(monitor, recorder, stop) -> str | None:
+    """Wait until the recorder subscribes to every topic of the run (see announce_topics)."""
+    wanted = monitor.announce_topics()
+    try:
+        deadline = time.monotonic() + READY_TIMEOUT_S
+        while time.monotonic() < deadline and stop.signum is None:
+            if recorder.poll() is not None:
+                return _death(recorder)
+            if monitor.scenario_recorded() and all(monitor.recorded(t) for t in wanted):
+                return None
+            time.sleep(0.05)
+        return None if stop.signum is not None else "the recorder did not subscribe in time"
+    finally:
+        monitor.drop_announcements()
+
+
+def _wait_ready(monitor, scenario, sup, stop) -> str | None:
+    """Wait until every controller subscribes to its plan and every ESO publishes its
+    estimate; a child's exit is a failure."""
+    deadline = time.monotonic() + READY_TIMEOUT_S
+    while time.monotonic() < deadline and stop.signum is None:
+        dead = sup.exited()
+        if dead:
+            return _death(dead[0])
+        if all(monitor.plan_subscribers(s.namespace, "nmpc_node")
+               and monitor.estimate_published(s.namespace) for s in scenario.robot_specs):
+            time.sleep(0.5)             # let the matches complete, then help volatile readers
+            monitor.republish_plans()
+            time.sleep(0.2)
+            return None
+        time.sleep(0.05)
+    if stop.signum is not None:
+        return None
+    return (f"the controllers and observers did not come up (plan subscribed, estimate "
+            f"published) within {READY_TIMEOUT_S:g} s")
+
+
+def _watch(monitor, sup, sim, stop, options, wall0) -> str | None:
+    """Until the simulator ends: progress line, failure detection."""
+    show = options.progress if options.progress is not None else sys.stderr.isatty()
+    last_print = 0.0
+    while stop.signum is None:
+        for child in sup.children:
+            code = child.poll()
+            if code is None:
+                continue
+            if child is sim and code == 0:
+                return None
+            return _death(child)
+        now = time.monotonic()
+        if show and now - last_print > 0.25:
+            t_sim = monitor.sim_time()
+            wall = now - (monitor.first_truth_wall or now)
+            print(f"\r  sim {t_sim:7.2f} s   wall {wall:7.2f} s   RTF "
+                  f"{t_sim / wall if wall > 0 else 0:5.2f}", end="", file=sys.stderr, flush=True)
+            last_print = now
+        time.sleep(0.02)
+    return None
+
+
+def _fmt(value, unit="") -> str:
+    if value is None:
+        return "n/a"
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, float):
+        return f"{value:.3f}{unit}"
+    return f"{value}{unit}"
+
+
+def format_table(summary: dict) -> str:
+    """The compact end-of-run table."""
+    solve = summary.get("nmpc_solve_ms") or {}
+    eso = summary.get("eso_rmse") or {}
+    rows = [
+        ("scenario", summary["scenario"]), ("status", summary.get("status", "")),
+        ("sim / wall time", f"{_fmt(summary['sim_time_s'], ' s')} / "
+                            f"{_fmt(summary['wall_time_s'], ' s')} "
+                            f"(RTF {_fmt(summary['real_time_factor'])})"),
+        ("min clearance", _fmt(summary["min_clearance_m"], " m")),
+        ("collision", _fmt(summary["collision"])),
+        ("final error", _fmt(summary["final_error_m"], " m")),
+        ("tracking RMSE", _fmt(summary["tracking_rmse_m"], " m")),
+        ("max tilt", _fmt(summary["max_tilt_deg"], " deg")),
+        ("ESO RMSE", f"{_fmt(eso.get('angles_deg'), ' deg')}, "
+                     f"{_fmt(eso.get('rates_deg_s'), ' deg/s')}"),
+        ("NMPC solve", f"median {_fmt(solve.get('median'))} / p95 {_fmt(solve.get('p95'))} / "
+                       f"max {_fmt(solve.get('max'))} ms"),
+        ("fallbacks / deadline misses", f"{_fmt(summary['solver_fallbacks'])} / "
+                                        f"{_fmt(summary['deadline_misses'])}"),
+    ]
+    extra = [(f"{name} clearance / final error", f"{_fmt(robot['min_clearance_m'], ' m')} / "
+                                                   f"{_fmt(robot['final_error_m'], ' m')}")
+             for name, robot in (summary.get("robots") or {}).items()]
+    extra += [(f"{' / '.join(pair['robots'])} distance",
+               f"min {_fmt(pair['min_distance_m'], ' m')} at {_fmt(pair['at_s'], ' s')}"
+               f" (sum of radii {_fmt(pair['sum_of_radii_m'], ' m')})")
+              for pair in summary.get("robot_pairs") or ()]
+    rows[5:5] = extra
+    width = max(len(k) for k, _ in rows)
+    return "\n".join(f"  {k:<{width}}  {v}" for k, v in rows)
