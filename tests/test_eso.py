@@ -1,4 +1,4 @@
-"""Pure tests of the Extended State Observer (ballbot_control/eso.py).
+"""Pure tests of the Extended State Observer (:mod:`ballbot_control.eso.observer`).
 
 Truths used: the characteristic polynomial of H (eq. 14) and Routh-Hurwitz; a direct numerical
 integration of the continuous observer (scipy solve_ivp); the semigroup property of an exact

@@ -150,7 +150,7 @@ def test_ipopt_reference_agrees_with_rti_on_one_step():
 
 @pytest.mark.parametrize("qp_solver", ["hpipm"])
 def test_stage_wise_qp_gives_the_same_steps_as_the_default_layout(qp_solver):
-    # the same QP laid out stage by stage (nmpc_rti_staged: tilt rows moved onto their stage,
+    # the same QP laid out stage by stage (nmpc.rti_staged: tilt rows moved onto their stage,
     # x_0 fixed by bounds) must give the same torques, with an obstacle and tilt active
     x = np.r_[0.1, 0, 0, np.radians(3), 0, 0.2, 0, 0, 0, 0]
     ref = from_waypoints([[0.0, 0.0], [3.0, 3.0]], 0.3536)

@@ -1,4 +1,4 @@
-"""nmpc_node: the CBF-NMPC (ballbot_control/nmpc.py) on the ROS graph.
+"""nmpc_node: the CBF-NMPC (:mod:`ballbot_control.nmpc`) on the ROS graph.
 
 Subscribes ``ballbot/estimate`` (JointState: position q_hat_1, velocity q_hat_2, effort q_hat_3),
 ``ballbot/obstacles`` (MarkerArray, :mod:`ballbot_msgs_py.obstacle_markers`) and the reference

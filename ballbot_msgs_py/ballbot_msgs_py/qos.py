@@ -2,7 +2,7 @@
 
 * :data:`STREAM` -- measurements, estimates, commands, ground truth, obstacles: reliable, volatile,
   keep the last 100. Lockstep never drops a message, and 100 covers a burst of one control
-  period of measurements (10 at 500 Hz) many times over.
+  period of measurements (4 at the default 200 Hz, 10 at 500 Hz) many times over.
 * :data:`CLOCK` -- ``/clock``: reliable, volatile, keep the last 100, so a node driven by sim time
   (the obstacle node) sees every tick. rclpy's own time source subscribes best effort, depth 1,
   which is compatible with a reliable publisher.

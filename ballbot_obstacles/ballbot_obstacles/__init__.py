@@ -1,6 +1,7 @@
-"""Obstacle side of the ballbot: scenario files, constant-velocity prediction, velocity estimation
-and the ``obstacles_node`` that broadcasts the obstacle picture on ``ballbot/obstacles``.
+"""Obstacle side of the ballbot: constant-velocity prediction, velocity estimation, the obstacle
+world of a scenario, and the ``obstacles_node`` that broadcasts it on ``ballbot/obstacles``.
 
-Pure modules (no rclpy): :mod:`~ballbot_obstacles.prediction`, :mod:`~ballbot_msgs_py.scenario`,
-:mod:`~ballbot_obstacles.world`. The ROS node is :mod:`~ballbot_obstacles.obstacles_node`.
+Pure modules (no rclpy): :mod:`~ballbot_obstacles.prediction`, :mod:`~ballbot_obstacles.world`
+(scenario files themselves are parsed by :mod:`ballbot_msgs_py.scenario`). ROS-facing:
+:mod:`~ballbot_obstacles.fast_markers` and the node :mod:`~ballbot_obstacles.obstacles_node`.
 """

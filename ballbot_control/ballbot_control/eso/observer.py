@@ -86,7 +86,9 @@ class EsoConfig:
     epsilon : float
         Bandwidth parameter of eq. (13), > 0 (Table 1: 0.01). Poles scale as 1 / epsilon.
     sample_period : float
-        Nominal measurement period [s] (2 ms = 500 Hz); its discretization is built at start-up.
+        Nominal measurement period [s]; its discretization is built at start-up. The dataclass
+        default is 2 ms (500 Hz); ``eso_node`` passes ``1 / measurement_rate`` (5 ms at its
+        default 200 Hz).
         Other periods are discretized on first use and cached.
     measurement_hold : str
         ``"foh"`` (linear between consecutive measurements, default) or ``"zoh"``.

@@ -15,7 +15,9 @@ Why it is fast
   over the horizon and compiled with :func:`ballbot_msgs_py.codegen_cache.compiled` (cached ``.so``).
 * The cost is quadratic, so its Hessian is constant and exact; the QP Jacobian has a fixed
   sparsity, filled in numpy through a precomputed permutation; the QP is solved by a CasADi
-  conic plugin (``osqp`` by default) warm-started with the previous multipliers.
+  conic plugin (``qp_solver``: ``piqp``, ``osqp`` or ``qpoases`` on this dense layout; the
+  default ``hpipm`` uses the stage-wise layout of :mod:`~ballbot_control.nmpc.rti_staged`),
+  warm-started with the previous multipliers.
 """
 
 from __future__ import annotations

@@ -29,7 +29,8 @@ Solvers
 ``ipopt``    the reference: IPOPT, exact Hessian, ``expand=True``, warm-started primal.
 ``sqp_rti``  real-time iterations: per control step a fixed number (default 1) of Gauss-Newton
              SQP iterations from the shifted previous solution, each one QP solved by a CasADi
-             conic plugin (``osqp`` default; ``qpoases``, ``hpipm``... selectable). The QP data
+             conic plugin (``hpipm`` on a stage-wise layout by default, with
+             ``piqp`` as its backup; ``piqp``, ``osqp``, ``qpoases`` selectable). The QP data
              (constraints, their Jacobian, cost gradient) come from one compiled function
              (:func:`ballbot_msgs_py.codegen_cache.compiled`).
 """
