@@ -126,3 +126,35 @@ def test_build_summary_keys_and_rtf():
     assert s["sim_time_s"] == 2.0 and s["real_time_factor"] == 0.5
     assert s["final_error_m"] == 0.0 and s["min_clearance_m"] is None and not s["collision"]
     assert s["eso_rmse"]["angles_deg"] == 0.0
+
+
+def test_rtf_excludes_start_up_resends_and_shutdown_by_hand():
+    # t = 0 sent at wall 1 s and re-sent at 3 s (the chain woke up then), then one stamp per
+    # 10 ms of sim every 10 ms of wall: 2 s of sim in 2 s of wall. A late duplicate of the last
+    # stamp at 9 s (shutdown tail) must not count either: RTF exactly 1.
+    sec = 1_000_000_000
+    stamps = [0, 0] + [k * sec // 100 for k in range(1, 201)] + [2 * sec]
+    arrivals = [1 * sec, 3 * sec] + [3 * sec + k * sec // 100 for k in range(1, 201)] + [9 * sec]
+    sim, wall, rtf = rm.real_time_factor(stamps, arrivals)
+    assert sim == pytest.approx(2.0) and wall == pytest.approx(2.0) and rtf == pytest.approx(1.0)
+    # lockstep twice as fast as real time, messages of two robots interleaved and out of order
+    fast = np.arange(0, 101) * (sec // 100)
+    both = np.concatenate([fast, fast])[::-1]
+    sim, wall, rtf = rm.real_time_factor(both, both // 2)
+    assert sim == pytest.approx(1.0) and wall == pytest.approx(0.5) and rtf == pytest.approx(2.0)
+
+
+def test_rtf_undefined_without_two_stamps():
+    assert rm.real_time_factor([], []) == (0.0, 0.0, None)
+    assert rm.real_time_factor([5, 5], [1, 2])[2] is None
+    with pytest.raises(ValueError):
+        rm.real_time_factor([1, 2], [1])
+
+
+def test_build_summary_rtf_uses_the_sim_span_when_given():
+    sc = _scenario([])
+    stamps = np.array([0, 1_000_000_000, 2_000_000_000])
+    q = _q([[0, 0], [1, 0], [2, 0]])
+    s = rm.build_summary(sc, {"": (stamps, q, np.zeros((3, 5)))}, {}, [], wall_time_s=1.0,
+                         sim_span_s=1.5)
+    assert s["real_time_factor"] == pytest.approx(1.5) and s["sim_time_s"] == 2.0

@@ -284,7 +284,7 @@ def make_report(bag: str, scenario_path: str | None, out: str) -> dict:
     summary = build_summary(
         scenario, {ns: s.as_tuple() for ns, s in data.truth.items()},
         {ns: s.as_tuple() for ns, s in data.estimate.items()}, data.diagnostics,
-        data.wall_time_s, references=data.plans)
+        data.wall_time_s, references=data.plans, sim_span_s=data.sim_span_s)
     summary["figures"] = files
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     return summary

@@ -93,7 +93,8 @@ class RunData:
     plans: dict = dataclasses.field(default_factory=dict)          # ns -> PathReference
     obstacles: dict = dataclasses.field(default_factory=dict)      # ns -> [(stamp_ns, [ObstacleEstimate])]
     diagnostics: list = dataclasses.field(default_factory=list)    # (stamp_ns, name, {k: v})
-    wall_time_s: float = 0.0
+    wall_time_s: float = 0.0       # between the first and the last ground truth sent
+    sim_span_s: float = 0.0        # sim time covered by wall_time_s
     topic_counts: dict = dataclasses.field(default_factory=dict)
 
 
@@ -115,11 +116,12 @@ def read_run(path: str | Path) -> RunData:
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
 
+    from ballbot_msgs_py.analysis.run_metrics import real_time_factor
     from ballbot_msgs_py.obstacle_markers import decode
 
     data = RunData()
     joint = {topics.GROUND_TRUTH_STATE: {}, topics.ESTIMATE: {}, topics.WHEEL_TORQUE_CMD: {}}
-    publish_times: list[int] = []
+    truth_times: list[tuple[int, int]] = []     # (stamp, publish time) of each ground truth [ns]
     for file in mcap_files(path):
         try:
             with open(file, "rb") as f:
@@ -143,7 +145,7 @@ def read_run(path: str | Path) -> RunData:
                                 (_ns(msg.header.stamp), tuple(msg.position),
                                  tuple(msg.velocity), tuple(msg.effort)))
                             if suffix == topics.GROUND_TRUTH_STATE:
-                                publish_times.append(message.publish_time)
+                                truth_times.append((_ns(msg.header.stamp), message.publish_time))
                             break
                     else:
                         ns = _split(topic, topics.PLAN)
@@ -166,8 +168,9 @@ def read_run(path: str | Path) -> RunData:
                                 (topics.ESTIMATE, "estimate", 5),
                                 (topics.WHEEL_TORQUE_CMD, "commands", 0)):
         setattr(data, attr, {ns: _series(rows, width) for ns, rows in joint[suffix].items()})
-    if publish_times:
-        data.wall_time_s = (max(publish_times) - min(publish_times)) * 1e-9
+    if truth_times:
+        stamps, logged = zip(*truth_times)
+        data.sim_span_s, data.wall_time_s, _ = real_time_factor(stamps, logged)
     return data
 
 

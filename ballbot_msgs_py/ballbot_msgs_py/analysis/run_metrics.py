@@ -20,6 +20,9 @@ it what a bag holds; both therefore agree on the definitions:
     and of their rates, over estimates paired with ground truth of exactly the same stamp.
 ``nmpc_solve_ms``
     ``{"median", "p95", "max"}`` of the controller's solve times [ms].
+``real_time_factor``
+    sim time over wall time, both measured between the first and the last ground-truth message
+    (:func:`real_time_factor`): start-up (compilation, discovery) and shutdown are excluded.
 """
 
 from __future__ import annotations
@@ -31,6 +34,39 @@ import numpy as np
 
 #: Indices of phi_x, phi_y in q and of their rates in q_dot.
 TILT = (2, 3)
+
+
+def real_time_factor(stamps_ns, arrivals_ns) -> tuple[float, float, float | None]:
+    """Sim time over wall time between the first and the last ground-truth message.
+
+    Parameters
+    ----------
+    stamps_ns : (M,) int
+        Sim-time stamps [ns] of every ground-truth message heard, resends included, in any
+        order (several robots' messages may be mixed).
+    arrivals_ns : (M,) int
+        Wall-clock (monotonic) arrival time [ns] of each of those messages.
+
+    Returns
+    -------
+    (sim_span_s, wall_span_s, rtf)
+        ``sim_span_s`` = last stamp - first stamp [s]. ``wall_span_s`` runs from the *last*
+        arrival of the first stamp (the simulator re-sends t = 0 until the chain answers: that
+        wait is start-up) to the first arrival of the last stamp [s]. ``rtf`` is their ratio,
+        None when the wall span is not positive (fewer than two distinct stamps).
+    """
+    stamps = np.asarray(stamps_ns, dtype=np.int64).ravel()
+    arrivals = np.asarray(arrivals_ns, dtype=np.int64).ravel()
+    if stamps.shape != arrivals.shape:
+        raise ValueError(f"stamps {stamps.shape} and arrivals {arrivals.shape} differ in shape")
+    if stamps.size == 0:
+        return 0.0, 0.0, None
+    first, last = stamps.min(), stamps.max()
+    start = arrivals[stamps == first].max()
+    end = arrivals[stamps == last].min()
+    sim_span = float(last - first) * 1e-9
+    wall_span = max(float(end - start) * 1e-9, 0.0)
+    return sim_span, wall_span, (sim_span / wall_span if wall_span > 0 else None)
 
 
 def _finite_or_none(value: float | None) -> float | None:
@@ -243,7 +279,8 @@ def diagnostic_figures(records: Sequence[tuple[int, str, Mapping]]) -> dict:
 
 def build_summary(scenario, truth: Mapping[str, tuple], estimate: Mapping[str, tuple],
                   diagnostics: Sequence[tuple[int, str, Mapping]], wall_time_s: float,
-                  references: Mapping[str, object] | None = None) -> dict:
+                  references: Mapping[str, object] | None = None,
+                  sim_span_s: float | None = None) -> dict:
     """The content of ``summary.json``.
 
     Parameters
@@ -252,9 +289,11 @@ def build_summary(scenario, truth: Mapping[str, tuple], estimate: Mapping[str, t
     truth, estimate : {namespace: (stamps_ns (N,), q (N, 5), q_dot (N, 5))}, stamps unique and
         increasing.
     diagnostics : ``(stamp_ns, status name, {key: value})`` records.
-    wall_time_s : wall time of the run [s].
+    wall_time_s : wall time between the first and the last ground-truth message [s] (see
+        :func:`real_time_factor`).
     references : {namespace: reference with ``positions``} overriding the scenario's (e.g. the
         plan read from a bag).
+    sim_span_s : sim time covered by ``wall_time_s`` [s]; default: the last ground-truth stamp.
 
     Returns
     -------
@@ -292,7 +331,8 @@ def build_summary(scenario, truth: Mapping[str, tuple], estimate: Mapping[str, t
         "scenario": scenario.name,
         "sim_time_s": sim_time,
         "wall_time_s": float(wall_time_s),
-        "real_time_factor": sim_time / wall_time_s if wall_time_s > 0 else None,
+        "real_time_factor": ((sim_time if sim_span_s is None else sim_span_s) / wall_time_s
+                             if wall_time_s > 0 else None),
         "min_clearance_m": worst("min_clearance_m", min),
         "collision": any(m["collision"] for m in per_robot.values()),
         "final_error_m": worst("final_error_m", max),

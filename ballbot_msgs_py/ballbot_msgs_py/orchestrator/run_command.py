@@ -302,21 +302,19 @@ def _run(scenario, scenario_path, duration, options, env, out_dir, log_dir, stop
         interrupted = stop.signum is not None and failure is None
         time.sleep(0.3)                     # let the last ground truth arrive
     finally:
-        t_end = time.monotonic()
         # Everyone at once (bounded exit time); the recorder gets longer to finalize the bag.
         sup.stop_all(timeout=1.5, order=list(reversed(nodes)) + ([recorder] if recorder else []),
                      timeouts={"recorder": 3.0})
-        # Wall time of the simulation itself: from the first ground truth (after the nodes'
-        # start-up and compilation) to the simulator's exit.
-        start = monitor.first_truth_wall or t_sim_start or wall0
-        wall = max(t_end - start, 0.0)
+        # Wall time of the simulation itself: between the first and the last ground truth, so
+        # neither the nodes' start-up (compilation, discovery) nor the shutdown tail counts.
+        sim_span, wall, _ = monitor.truth_timing()
         truth, est, diags = monitor.snapshot()
         spinning.clear()
         spinner.join(timeout=2.0)
         executor.shutdown()
         monitor.destroy_node()
         rclpy.try_shutdown()
-    summary = build_summary(scenario, truth, est, diags, wall)
+    summary = build_summary(scenario, truth, est, diags, wall, sim_span_s=sim_span)
     summary["total_wall_time_s"] = time.monotonic() - wall0
     summary["status"] = "failed" if failure else ("interrupted" if interrupted else "completed")
     summary["mode"] = "realtime" if options.realtime else "lockstep"

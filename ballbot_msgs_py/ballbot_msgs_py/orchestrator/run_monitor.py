@@ -87,10 +87,13 @@ class _Track:
         self.position: list[tuple] = []
         self.velocity: list[tuple] = []
         self.effort: list[tuple] = []
+        #: time.monotonic_ns() at which each sample arrived (same length as ``stamps``)
+        self.arrivals: list[int] = []
 
     def add(self, msg: JointState) -> None:
         if len(msg.position) != 5:
             return
+        self.arrivals.append(time.monotonic_ns())
         self.stamps.append(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
         self.position.append(tuple(msg.position))
         self.velocity.append(tuple(msg.velocity) if len(msg.velocity) == 5 else (np.nan,) * 5)
@@ -161,6 +164,15 @@ class RunMonitor(Node):
             for status in msg.status:
                 self.diagnostics.append(
                     (stamp, status.name, {kv.key: kv.value for kv in status.values}))
+
+    def truth_timing(self) -> tuple[float, float, float | None]:
+        """(sim span [s], wall span [s], RTF) between the first and the last ground truth heard
+        (:func:`ballbot_msgs_py.analysis.run_metrics.real_time_factor`), over every robot."""
+        from ballbot_msgs_py.analysis.run_metrics import real_time_factor
+        with self._lock:
+            stamps = [s for t in self.truth.values() for s in t.stamps]
+            arrivals = [a for t in self.truth.values() for a in t.arrivals]
+        return real_time_factor(stamps, arrivals)
 
     def sim_time(self) -> float:
         """Latest ground-truth stamp heard [s] (0 before the first)."""
