@@ -13,3 +13,11 @@ class ConfigError(BallbotError, ValueError):
 
 class BagError(BallbotError):
     """A bag cannot be read or written."""
+
+
+class ScenarioError(ConfigError):
+    """A scenario file is missing, unreadable or does not follow the schema.
+
+    The message starts with the file name and names the offending key, e.g.
+    ``paper_static.yaml: obstacles[1].radius: must be > 0, got -0.3``.
+    """

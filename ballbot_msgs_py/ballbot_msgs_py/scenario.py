@@ -44,9 +44,8 @@ from typing import Any
 import numpy as np
 
 from ballbot_msgs_py.config import from_mapping, require
-from ballbot_msgs_py.errors import ConfigError
+from ballbot_msgs_py.errors import ConfigError, ScenarioError
 from ballbot_msgs_py.params import read_yaml_file
-from ballbot_obstacles.errors import ScenarioError
 
 EXTERNAL = "external"
 DISTURBANCES = ("paper", "none")
