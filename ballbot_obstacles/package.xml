@@ -3,17 +3,23 @@
 <package format="3">
   <name>ballbot_obstacles</name>
   <version>0.1.0</version>
-  <description>Obstacle broadcaster with constant-velocity prediction</description>
+  <description>Obstacle world with constant-velocity prediction and velocity estimation, and the node that broadcasts it as a MarkerArray</description>
   <maintainer email="ballbot@example.com">ballbot maintainers</maintainer>
   <license>Apache-2.0</license>
+
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>nav_msgs</exec_depend>
   <exec_depend>visualization_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
+
   <exec_depend>ballbot_msgs_py</exec_depend>
+
   <exec_depend>python3-numpy</exec_depend>
-  <exec_depend>casadi</exec_depend>
+
   <test_depend>python3-pytest</test_depend>
+
   <export>
     <build_type>ament_python</build_type>
   </export>

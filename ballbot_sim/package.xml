@@ -3,18 +3,25 @@
 <package format="3">
   <name>ballbot_sim</name>
   <version>0.1.0</version>
-  <description>Euler-Lagrange 3D ballbot plant model and the simulation node</description>
+  <description>Euler-Lagrange 3D ballbot plant model (the one dynamics definition) and the simulation node</description>
   <maintainer email="ballbot@example.com">ballbot maintainers</maintainer>
   <license>Apache-2.0</license>
+
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>nav_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
+
   <exec_depend>ballbot_msgs_py</exec_depend>
+
   <exec_depend>python3-numpy</exec_depend>
-  <exec_depend>casadi</exec_depend>
+  <!-- pip dependencies (no rosdep key; requirements.txt pins them, README 'Dependencies'):
+       casadi (the Lagrangian model and its compiled RK4) -->
+
   <test_depend>python3-pytest</test_depend>
+
   <export>
     <build_type>ament_python</build_type>
   </export>
