@@ -19,10 +19,14 @@ PACKAGES := ballbot_msgs_py ballbot_sim ballbot_control ballbot_obstacles
 
 # Each ROS package is installed editable (its console scripts land in .venv/bin), the way
 # `colcon build --symlink-install` links a workspace.
-$(STAMP): requirements.txt $(foreach p,$(PACKAGES),$(p)/setup.py)
+$(STAMP): requirements.txt $(foreach p,$(PACKAGES),$(p)/setup.py) $(wildcard tools/tf2_msgs/*) \
+		$(wildcard tools/tf2_msgs/msg/*)
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -r requirements.txt
+	# no tf2_msgs wheel exists: generate it with the rosidl wheels (docs/TF.md; skipped when the
+	# system's tf2_msgs is importable)
+	bash tools/tf2_msgs/build.sh $(VENV) build/tf2_msgs
 	$(PY) -m pip uninstall --quiet -y ballbot 2>/dev/null || true
 	$(foreach p,$(PACKAGES),$(PY) -m pip install --quiet --no-deps --config-settings editable_mode=compat -e ./$(p) &&) true
 	@touch $(STAMP)
