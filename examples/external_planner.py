@@ -4,7 +4,8 @@
 It talks to the controller only through the standard topics (see docs/ARCHITECTURE.md):
 
 1. waits for sim time and the robot's estimated odometry (``ballbot/odom``, nav_msgs/Odometry);
-2. sends an L-shaped nav_msgs/Path on ``ballbot/plan`` (transient local). Its pose stamps are
+2. sends an L-shaped nav_msgs/Path on ``ballbot/plan`` (default QoS: volatile, so it waits for
+   the controller's subscription first). Its pose stamps are
    the sim times at which to be at each pose (``--untimed``: all zero, followed at the
    controller's nominal speed), and waits until the robot is within ``--tolerance`` of its end;
 3. sends a geometry_msgs/PoseStamped goal on ``/goal_pose`` (``--goal-topic``) and waits until
@@ -89,16 +90,15 @@ class Planner:
         from nav_msgs.msg import Odometry, Path
         from rclpy.node import Node
         from rclpy.parameter import Parameter
-        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
         self.args = args
         self.node = Node("external_planner", parameter_overrides=[
             Parameter("use_sim_time", Parameter.Type.BOOL, True)])
-        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
         ns = args.namespace
         goal_topic = args.goal_topic or ("/" + ns.strip("/") + "/goal_pose" if ns else "/goal_pose")
-        self.plan_pub = self.node.create_publisher(Path, topic(ns, "ballbot/plan"), latched)
+        # rclpy's default QoS everywhere (reliable, volatile, depth 10), as Nav2 and most
+        # planners publish: the controller accepts it (docs/QOS.md)
+        self.plan_pub = self.node.create_publisher(Path, topic(ns, "ballbot/plan"), 10)
         self.goal_pub = self.node.create_publisher(PoseStamped, goal_topic, 10)
         self.cmd_pub = self.node.create_publisher(Twist, topic(ns, "ballbot/cmd_vel"), 10)
         self.odom = None
@@ -117,8 +117,9 @@ class Planner:
         return p.x, p.y
 
     def speed(self) -> float:
+        # the twist is in base_link (nav_msgs/Odometry): its norm is the speed in any frame
         v = self.odom.twist.twist.linear
-        return math.hypot(v.x, v.y)
+        return math.sqrt(v.x * v.x + v.y * v.y + v.z * v.z)
 
     def spin_until(self, condition, what: str) -> None:
         import rclpy
@@ -147,6 +148,9 @@ class Planner:
             pose.pose.position.x, pose.pose.position.y = float(x), float(y)
             pose.pose.orientation.w = 1.0
             path.poses.append(pose)
+        # volatile: a message sent before the controller subscribes is lost, so wait for it
+        self.spin_until(lambda: self.plan_pub.get_subscription_count() > 0,
+                        "the controller's plan subscription")
         self.plan_pub.publish(path)
 
     def send_goal(self, x: float, y: float) -> None:

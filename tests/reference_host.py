@@ -5,6 +5,8 @@ Every 20 ms of wall time it asks for the reference at "now" for a fixed estimate
 stamp = now, header frame_id = the active source's kind (none, hold, path, goal, cmd_vel, stop),
 poses = the reference positions at now + PROBE_OFFSETS s, in that order, each pose stamped with
 its time and its orientation.z carrying the reference x-velocity, orientation.w the y-velocity.
+It also publishes, on ``reference_counts`` (diagnostic_msgs/DiagnosticArray), the inputs'
+accepted/refused counters and the number of incompatible-QoS events its subscriptions saw.
 Run as ``python -m tests.reference_host [-p nominal_speed:=0.5] [--ros-args ...]``.
 """
 
@@ -19,7 +21,9 @@ from rclpy.node import Node
 
 from ballbot_control.reference.inputs import ReferenceInputs, ReferenceInputsConfig
 from ballbot_msgs_py.node_runtime import run_node
-from ballbot_msgs_py.qos import STREAM
+from ballbot_msgs_py.conversions import diagnostic_array, diagnostic_status
+from ballbot_msgs_py.qos import STREAM, qos_watch
+from diagnostic_msgs.msg import DiagnosticArray
 
 PROBE_OFFSETS = (0.0, 0.5, 1.0, 2.0, 4.0, 8.0)
 Q_HAT = np.array([0.5, -0.5, 0.0, 0.0, 0.0])
@@ -30,6 +34,7 @@ class ReferenceHost(Node):
         super().__init__("reference_host")
         self.inputs = ReferenceInputs(self, config)
         self.pub = self.create_publisher(Path, "reference_probe", STREAM)
+        self.counts_pub = self.create_publisher(DiagnosticArray, "reference_counts", STREAM)
         self.create_timer(0.02, self._tick)
 
     def _tick(self) -> None:
@@ -48,6 +53,10 @@ class ReferenceHost(Node):
             pose.pose.orientation.z, pose.pose.orientation.w = float(s[5]), float(s[6])
             msg.poses.append(pose)
         self.pub.publish(msg)
+        values = self.inputs.diagnostic_values()
+        values["incompatible_qos_events"] = qos_watch(self).total
+        self.counts_pub.publish(diagnostic_array(t_ns, [diagnostic_status("reference_host",
+                                                                          values)]))
 
 
 def main(argv=None) -> int:

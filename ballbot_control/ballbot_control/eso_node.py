@@ -36,7 +36,7 @@ from ballbot_msgs_py.conversions import (MessageError, diagnostic_array, diagnos
                                          odometry_msg, parse_measurement, parse_torque_cmd,
                                          state_msg)
 from ballbot_msgs_py.node_runtime import run_node
-from ballbot_msgs_py.qos import DIAGNOSTICS, STREAM
+from ballbot_msgs_py.qos import DIAGNOSTICS, STREAM, subscribe
 from ballbot_sim.dynamics import BallbotModel, ModelParams
 from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry
@@ -143,8 +143,8 @@ class EsoNode(Node):
         self.estimate_pub = self.create_publisher(JointState, topics.ESTIMATE, STREAM)
         self.odom_pub = self.create_publisher(Odometry, topics.ODOM, STREAM)
         self.diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, DIAGNOSTICS)
-        self.create_subscription(JointState, topics.WHEEL_TORQUE_CMD, self._on_command, STREAM)
-        self.create_subscription(JointState, topics.MEASUREMENT, self._on_measurement, STREAM)
+        subscribe(self, JointState, topics.WHEEL_TORQUE_CMD, self._on_command, STREAM)
+        subscribe(self, JointState, topics.MEASUREMENT, self._on_measurement, STREAM)
         poles = ", ".join(f"{complex(p):.1f}" for p in config.eso_config().poles())
         self.get_logger().info(
             f"ESO poles [{poles}] rad/s, {config.measurement_rate:g} Hz measurements "

@@ -50,7 +50,7 @@ from ballbot_msgs_py.config import require
 from ballbot_msgs_py.conversions import (MessageError, diagnostic_array, diagnostic_status,
                                          parse_state, path_msg, torque_cmd_msg)
 from ballbot_msgs_py.node_runtime import run_node
-from ballbot_msgs_py.qos import DIAGNOSTICS, STREAM
+from ballbot_msgs_py.qos import DIAGNOSTICS, STREAM, subscribe
 from ballbot_sim.dynamics import BallbotModel, ModelParams
 
 NODE_NAME = "nmpc_node"
@@ -144,8 +144,8 @@ class NmpcNode(Node):
         self.cmd_pub = self.create_publisher(JointState, topics.WHEEL_TORQUE_CMD, STREAM)
         self.path_pub = self.create_publisher(Path, topics.PREDICTED_PATH, STREAM)
         self.diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, DIAGNOSTICS)
-        self.create_subscription(JointState, topics.ESTIMATE, self._on_estimate, STREAM)
-        self.create_subscription(MarkerArray, topics.OBSTACLES, self._on_obstacles, STREAM)
+        subscribe(self, JointState, topics.ESTIMATE, self._on_estimate, STREAM)
+        subscribe(self, MarkerArray, topics.OBSTACLES, self._on_obstacles, STREAM)
         self.obstacles: dict[int, list] = {}        # stamp_ns -> obstacles (recent few)
         self.latest_obstacles: tuple[int, list] = (-1, [])
         self.pending: tuple[StateEstimate, float] | None = None

@@ -37,7 +37,6 @@ from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from visualization_msgs.msg import MarkerArray
 
@@ -148,15 +147,14 @@ class ObstaclesNode(Node):
         self._warming = 0
         self._n_obstacles = 0
 
-        sensor = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
         # the run's stream depth, so a recorder or a slow controller never loses a snapshot
         self.pub = self.create_publisher(MarkerArray, topics.OBSTACLES, qos.STREAM)
         self.diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, qos.DIAGNOSTICS)
-        # best effort matches both reliable and best-effort /clock publishers
-        self.create_subscription(Clock, topics.CLOCK, self._on_clock, sensor)
+        # best effort matches reliable and best-effort /clock and odometry publishers alike
+        qos.subscribe(self, Clock, topics.CLOCK, self._on_clock, qos.STREAM_INPUT)
         for index, topic in enumerate(config.tracked_odometry_topics):
-            self.create_subscription(Odometry, topic,
-                                     lambda msg, i=index: self._on_odom(i, msg), sensor)
+            qos.subscribe(self, Odometry, topic, lambda msg, i=index: self._on_odom(i, msg),
+                          qos.STREAM_INPUT)
         self.get_logger().info(
             f"{scenario.name}: {len(rad)} obstacles, {len(config.tracked_odometry_topics)} "
             f"tracked robots, {config.publish_rate:g} Hz on the sim-time grid")

@@ -48,7 +48,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from ballbot_msgs_py import conversions as cv
 from ballbot_msgs_py import topics
 from ballbot_msgs_py.node_runtime import run_node
-from ballbot_msgs_py.qos import CLOCK, DIAGNOSTICS, STREAM
+from ballbot_msgs_py.qos import CLOCK, DIAGNOSTICS, STREAM, subscribe
 from ballbot_sim.errors import EXIT_SIM_ERROR, SimError
 from ballbot_sim.sim_core import SimConfig, SimCore
 
@@ -84,8 +84,8 @@ class SimNode(Node):
             self._gt_odom_pubs.append(self.create_publisher(
                 Odometry, _topic(ns, topics.GROUND_TRUTH_ODOM), STREAM))
             cmd_topic = _topic(ns, topics.WHEEL_TORQUE_CMD)
-            self.create_subscription(JointState, cmd_topic,
-                                     lambda msg, i=i: self._on_command(i, msg), STREAM)
+            subscribe(self, JointState, cmd_topic,
+                      lambda msg, i=i: self._on_command(i, msg), STREAM)
             self._cmd_topics.append(self.resolve_topic_name(cmd_topic))
         self._lockstep = config.mode == "lockstep"
         self._pending: list[np.ndarray | None] = [None] * n

@@ -2,12 +2,18 @@
 
 Used by ``nmpc_node``. :class:`ReferenceInputs` subscribes to
 
-* ``plan_topic`` (default ``ballbot/plan``): nav_msgs/Path, reliable, transient local;
+* ``plan_topic`` (default ``ballbot/plan``): nav_msgs/Path;
 * ``goal_topic`` (default ``/goal_pose``, graph-global as RViz and Nav2 publish it; a namespaced
   robot takes its own, e.g. ``goal_pose`` -> ``/robot1/goal_pose``): geometry_msgs/PoseStamped;
 * ``cmd_vel_topic`` (default ``ballbot/cmd_vel``): geometry_msgs/Twist, in ``base_link``;
 * ``cmd_vel_stamped_topic`` (default ``ballbot/cmd_vel_stamped``): geometry_msgs/TwistStamped,
   in its header's frame (``""``/``base_link``, ``odom`` or ``map``).
+
+QoS (docs/QOS.md): the plan and the goal are reliable + volatile
+(:data:`~ballbot_msgs_py.qos.RELIABLE_INPUT`), which matches reliable publishers whether
+volatile (rclpy's and Nav2's default) or transient local (the orchestrator's latched plan, re-sent
+once the controller subscribes); the velocity commands are best effort
+(:data:`~ballbot_msgs_py.qos.STREAM_INPUT`), which also matches sensor-data publishers.
 
 An empty topic name disables that input. Each message is converted, validated by
 :class:`~ballbot_control.reference.sources.ReferenceManager` and stamped with its arrival time
@@ -27,16 +33,13 @@ from collections.abc import Callable
 import numpy as np
 from geometry_msgs.msg import PoseStamped, Twist, TwistStamped
 from nav_msgs.msg import Path
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from ballbot_control.reference.sources import ReferenceManager, ReferenceSourcesConfig
 from ballbot_msgs_py import topics
 from ballbot_msgs_py.config import require
-from ballbot_msgs_py.qos import LATCHED
+from ballbot_msgs_py.qos import RELIABLE_INPUT, STREAM_INPUT, subscribe
 
 NS_PER_S = 1_000_000_000
-COMMANDS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
-                      reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 TWIST_STAMPED = "ballbot/cmd_vel_stamped"
 
 
@@ -147,14 +150,15 @@ class ReferenceInputs:
         self._last_warning: dict[str, float] = {}
         self._suppressed: dict[str, int] = {}
         self.subscriptions = []
-        specs = [(Path, config.plan_topic, self._on_path, LATCHED),
-                 (PoseStamped, config.goal_topic, self._on_goal, COMMANDS),
-                 (Twist, config.cmd_vel_topic, self._on_twist, COMMANDS),
-                 (TwistStamped, config.cmd_vel_stamped_topic, self._on_twist_stamped, COMMANDS)]
+        specs = [(Path, config.plan_topic, self._on_path, RELIABLE_INPUT),
+                 (PoseStamped, config.goal_topic, self._on_goal, RELIABLE_INPUT),
+                 (Twist, config.cmd_vel_topic, self._on_twist, STREAM_INPUT),
+                 (TwistStamped, config.cmd_vel_stamped_topic, self._on_twist_stamped,
+                  STREAM_INPUT)]
         for msg_type, topic, callback, qos in specs:
             if topic:
-                self.subscriptions.append(node.create_subscription(
-                    msg_type, topic, callback, qos, callback_group=callback_group))
+                self.subscriptions.append(subscribe(
+                    node, msg_type, topic, callback, qos, callback_group=callback_group))
 
     # ---- callbacks ----------------------------------------------------------------------------
     def _submit(self, what: str, submit: Callable[[], str | None]) -> None:
