@@ -40,7 +40,7 @@ def config_dir(package: str = "ballbot_msgs_py") -> Path:
     else:
         try:
             share = Path(get_package_share_directory(package)) / "config"
-        except (PackageNotFoundError, ValueError, LookupError):
+        except (PackageNotFoundError, ValueError, LookupError, OSError):  # OSError: no AMENT_PREFIX_PATH
             share = None
     if share is not None and share.is_dir():
         return share
