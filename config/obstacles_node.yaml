@@ -18,6 +18,6 @@ obstacles_node:
     tracked_radii: []             # m, one per tracked topic
     tracked_timeout: 1.0          # s of sim time without odometry before a tracked robot is dropped
     tracked_id_offset: 1000       # marker id of the first tracked robot
-    tracked_twist_in_child_frame: false   # true for robots whose twist is in child_frame_id (REP 105)
+    tracked_twist_in_child_frame: true    # nav_msgs/Odometry: the twist is in child_frame_id (ours and Nav2's); false for a stack that sends it in odom
     tracked_velocity_scale: 1.0   # [0, 1] on tracked robots' broadcast velocity; 0 = static at the latest pose (the orchestrator sets 0 for robots that avoid each other)
     diagnostics_period: 1.0       # s of sim time between /diagnostics messages

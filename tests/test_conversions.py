@@ -119,7 +119,18 @@ def test_odometry_round_trip_and_conventions():
     x = np.array([1.0, -2.0, 0.1, -0.2, 0.3, 0.4, -0.5, 0.6, -0.7, 0.8])
     msg = _wire(cv.odometry_msg(5_000_000, x))
     assert (msg.header.frame_id, msg.child_frame_id) == ("odom", "base_link")
-    assert msg.pose.pose.position.z == 0.0 and msg.twist.twist.linear.z == 0.0
+    assert msg.pose.pose.position.z == 0.0
+    # nav_msgs/Odometry: the twist is in child_frame_id; the independent rotation (scipy-free,
+    # the elementary rotations above) takes it back to the odom velocity (x_dot, y_dot, 0)
+    lin = msg.twist.twist.linear
+    r = _rx(x[2]) @ _ry(x[3]) @ _rz(x[4])
+    np.testing.assert_allclose(r @ [lin.x, lin.y, lin.z], [x[5], x[6], 0.0], atol=1e-12)
+    assert abs(lin.z) > 0.02          # tilted body: the body-frame twist has a vertical part
+    assert list(msg.pose.covariance) == [0.0] * 36
+    cov = np.arange(36.0)
+    with_cov = _wire(cv.odometry_msg(0, x, pose_covariance=cov, twist_covariance=-cov))
+    np.testing.assert_array_equal(with_cov.pose.covariance, cov)
+    np.testing.assert_array_equal(with_cov.twist.covariance, -cov)
     stamp, x2 = cv.parse_odometry(msg)
     assert stamp == 5_000_000
     np.testing.assert_allclose(x2, x, atol=1e-12)

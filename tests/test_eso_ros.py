@@ -26,6 +26,7 @@ from sensor_msgs.msg import JointState  # noqa: E402
 
 from ballbot_control.eso.observer import EsoConfig, ExtendedStateObserver  # noqa: E402
 from ballbot_msgs_py import topics  # noqa: E402
+from ballbot_msgs_py.conversions import parse_odometry, rotation_matrix  # noqa: E402
 from ballbot_sim.dynamics import BallbotModel  # noqa: E402
 
 pytestmark = pytest.mark.ros
@@ -163,7 +164,12 @@ def test_eso_node_pairs_holds_resends_and_drops(probe, node_processes, tmp_path)
     assert (odom.header.frame_id, odom.child_frame_id) == ("odom", "base_link")
     assert _stamp(odom) == 6 * MS
     assert math.isclose(odom.pose.pose.position.x, expected[-1].q1[0], abs_tol=1e-12)
-    assert math.isclose(odom.twist.twist.linear.y, expected[-1].q2[1], abs_tol=1e-12)
+    # the twist is in base_link: rotated back to odom it is the estimated velocity
+    _, x_odom = parse_odometry(odom)
+    np.testing.assert_allclose(x_odom[5:7], expected[-1].q2[:2], atol=1e-12)
+    lin = odom.twist.twist.linear
+    body = rotation_matrix(*expected[-1].q1[2:5]).T @ [*expected[-1].q2[:2], 0.0]
+    np.testing.assert_allclose([lin.x, lin.y, lin.z], body, atol=1e-12)
     assert eso_proc.stop() == 0, eso_proc.logs()
 
 

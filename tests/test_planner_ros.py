@@ -34,6 +34,7 @@ from geometry_msgs.msg import PoseStamped, Twist, TwistStamped, Vector3  # noqa:
 from nav_msgs.msg import Odometry, Path  # noqa: E402
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 
+from ballbot_msgs_py.conversions import parse_odometry  # noqa: E402
 from ballbot_msgs_py.scenario import load_scenario  # noqa: E402
 from tests.reference_host import PROBE_OFFSETS, Q_HAT  # noqa: E402
 
@@ -213,9 +214,8 @@ class TruthRecorder:
 
     def _adder(self, ns):
         def add(msg):
-            p, v = msg.pose.pose.position, msg.twist.twist.linear
-            t = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
-            self.rows[ns].append((t, p.x, p.y, v.x, v.y))
+            stamp, x = parse_odometry(msg)        # the twist comes in base_link
+            self.rows[ns].append((stamp * 1e-9, x[0], x[1], x[5], x[6]))
         return add
 
     def array(self, ns) -> np.ndarray:

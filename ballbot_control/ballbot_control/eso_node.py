@@ -4,7 +4,13 @@ Subscribes ``ballbot/measurement`` (sensor_msgs/JointState, position = q) and
 ``ballbot/wheel_torque_cmd`` (JointState, effort = wheel torques, stamp = control instant).
 Publishes ``ballbot/estimate`` (JointState: position = q_hat_1, velocity = q_hat_2,
 effort = q_hat_3, the total disturbance in generalized accelerations), ``ballbot/odom``
-(nav_msgs/Odometry, the ground truth's conventions) and ``/diagnostics``.
+(nav_msgs/Odometry, the ground truth's conventions: twist in ``base_link``) and ``/diagnostics``.
+
+Odometry covariances (docs/TF.md): the pose covariance is diagonal, each coordinate's variance
+being the running mean square of the observer's residual ``q - q_hat_1`` (an exponential average
+over about 100 measurements): what the observer knows of its own position error. The twist
+covariance stays all zeros, "covariance unknown" in the convention of sensor_msgs/Imu: the
+observer has no model of its velocity error.
 
 Timing uses message stamps (sim time) only, never the wall clock, so a lockstep run is
 reproducible: each measurement is paired with the command of the largest stamp strictly below
@@ -34,6 +40,7 @@ from ballbot_msgs_py import topics
 from ballbot_msgs_py.config import require, to_flat_dict
 from ballbot_msgs_py.conversions import (MessageError, diagnostic_array, diagnostic_status,
                                          odometry_msg, parse_measurement, parse_torque_cmd,
+                                         pose_covariance_from_q,
                                          state_msg)
 from ballbot_msgs_py.node_runtime import run_node
 from ballbot_msgs_py.qos import DIAGNOSTICS, STREAM, subscribe
@@ -49,6 +56,8 @@ NS = 1_000_000_000
 #: A measurement more than this ahead of the newest one is refused (sim time advances in steps of
 #: one measurement period; a stamp far ahead would make every later real measurement "old").
 MAX_MEASUREMENT_JUMP_NS = NS
+#: weight of each new squared residual in the running variance of the odometry pose (~100 samples)
+RESIDUAL_AVERAGING = 0.01
 
 
 @dataclasses.dataclass(frozen=True)
@@ -138,6 +147,7 @@ class EsoNode(Node):
                        "dropped_commands": 0, "uneven_periods": 0}
         self._residual_sq = 0.0
         self._residual_n = 0
+        self._residual_var = np.zeros(5)     # running mean square per coordinate [m^2, rad^2]
         self._newest_measurement_ns: int | None = None
 
         self.estimate_pub = self.create_publisher(JointState, topics.ESTIMATE, STREAM)
@@ -223,8 +233,10 @@ class EsoNode(Node):
                     if sample.dt_ns != self.config.measurement_period_ns:
                         self.counts["uneven_periods"] += 1
                     est = self.eso.update(sample.q, sample.u, sample.dt_ns / NS)
-                    self._residual_sq += float(np.sum((sample.q - est.q1) ** 2))
+                    residual_sq = (sample.q - est.q1) ** 2
+                    self._residual_sq += float(np.sum(residual_sq))
                     self._residual_n += 1
+                    self._residual_var += RESIDUAL_AVERAGING * (residual_sq - self._residual_var)
             except InputError as exc:
                 self.counts["dropped_measurements"] += 1
                 self._warn(f"observer refused the measurement at {sample.stamp_ns} ns: {exc}")
@@ -243,7 +255,8 @@ class EsoNode(Node):
         # building and publishing it cost ~100 us in the lockstep chain (measured)
         odom = None
         if self.odom_pub.get_subscription_count() > 0:
-            odom = odometry_msg(stamp_ns, est.state)
+            odom = odometry_msg(stamp_ns, est.state,
+                                pose_covariance=pose_covariance_from_q(self._residual_var))
             self.odom_pub.publish(odom)
         self._last_published = (stamp_ns, msg, odom)
         self.counts["published"] += 1

@@ -8,8 +8,10 @@ running. Conventions (see ``docs/ARCHITECTURE.md``):
   ``x = [q, q_dot]``.
 * Attitude ``R = Rx(phi_x) Ry(phi_y) Rz(phi_z)`` (body -> world), i.e. the intrinsic x-y'-z''
   sequence (scipy's ``Rotation.from_euler("XYZ", ...)``).
-* Odometry twist: linear = ``(x_dot, y_dot, 0)`` in ``odom``; angular = body angular velocity in
-  ``base_link``, ``omega = vee(R^T R_dot)``.
+* Odometry (nav_msgs/Odometry: "the twist ... in the coordinate frame given by the
+  child_frame_id"): pose = ball centre and body attitude in ``odom``; twist in ``base_link``:
+  linear = ``R^T (x_dot, y_dot, 0)``, angular = body angular velocity ``omega = vee(R^T R_dot)``.
+  Covariances as the caller states them (docs/TF.md: ground truth zeros, ESO from its residual).
 * Stamps are integer nanoseconds of sim time.
 
 JointState messages whose name list is a permutation of the expected names are accepted and
@@ -224,10 +226,25 @@ def euler_rate_matrix(phi_x: float, phi_y: float, phi_z: float) -> np.ndarray:
     return np.array([[cy * cz, sz, 0.0], [-cy * sz, cz, 0.0], [sy, 0.0, 1.0]])
 
 
+def rotation_matrix(phi_x: float, phi_y: float, phi_z: float) -> np.ndarray:
+    """``R = Rx(phi_x) Ry(phi_y) Rz(phi_z)`` (body -> odom), (3, 3)."""
+    ca, sa = math.cos(phi_x), math.sin(phi_x)
+    cb, sb = math.cos(phi_y), math.sin(phi_y)
+    cc, sc = math.cos(phi_z), math.sin(phi_z)
+    return np.array([[cb * cc, -cb * sc, sb],
+                     [ca * sc + sa * sb * cc, ca * cc - sa * sb * sc, -sa * cb],
+                     [sa * sc - ca * sb * cc, sa * cc + ca * sb * sc, ca * cb]])
+
+
 # ---- odometry -----------------------------------------------------------------------------------
 def odometry_msg(stamp_ns: int, x: Any, frame_id: str = ODOM_FRAME,
-                 child_frame_id: str = BASE_FRAME) -> Odometry:
-    """Odometry of state x (10,): pose = ball centre + attitude, twist as in the module doc."""
+                 child_frame_id: str = BASE_FRAME, pose_covariance: Any = None,
+                 twist_covariance: Any = None) -> Odometry:
+    """Odometry of state x (10,): pose = ball centre + attitude, twist in ``child_frame_id``.
+
+    ``pose_covariance`` / ``twist_covariance``: 36 values (row-major 6x6 over x, y, z, rotation
+    about X, Y, Z) or None for all zeros.
+    """
     x = _check(x, 10, "x")
     msg = Odometry()
     msg.header.stamp = ns_to_stamp(stamp_ns)
@@ -237,8 +254,17 @@ def odometry_msg(stamp_ns: int, x: Any, frame_id: str = ODOM_FRAME,
     pos.x, pos.y, pos.z = float(x[0]), float(x[1]), 0.0
     ori = msg.pose.pose.orientation
     ori.x, ori.y, ori.z, ori.w = euler_to_quaternion(float(x[2]), float(x[3]), float(x[4]))
+    if pose_covariance is not None:
+        msg.pose.covariance = _to_array(pose_covariance, 36, "pose_covariance")
+    if twist_covariance is not None:
+        msg.twist.covariance = _to_array(twist_covariance, 36, "twist_covariance")
+    # linear twist in base_link: R^T (x_dot, y_dot, 0)
+    r = rotation_matrix(float(x[2]), float(x[3]), float(x[4]))
+    vx, vy = float(x[5]), float(x[6])
     lin = msg.twist.twist.linear
-    lin.x, lin.y, lin.z = float(x[5]), float(x[6]), 0.0
+    lin.x = r[0, 0] * vx + r[1, 0] * vy
+    lin.y = r[0, 1] * vx + r[1, 1] * vy
+    lin.z = r[0, 2] * vx + r[1, 2] * vy
     # omega = euler_rate_matrix(phi) @ phi_dot, written out (this runs at 100 Hz per robot)
     cy, sy = math.cos(x[3]), math.sin(x[3])
     cz, sz = math.cos(x[4]), math.sin(x[4])
@@ -248,20 +274,38 @@ def odometry_msg(stamp_ns: int, x: Any, frame_id: str = ODOM_FRAME,
     return msg
 
 
+def pose_covariance_from_q(q_variance: Any) -> np.ndarray:
+    """Odometry pose covariance (36,) from the variances (5,) of ``q = [x, y, phi_x, phi_y, phi_z]``.
+
+    Diagonal: x, y from q; z = 0 (the ball centre stays at its height: a constraint, known
+    exactly); the rotations about X, Y, Z from the Euler angles' variances (equal to first order
+    in the tilt, which stays within a few degrees). Cross terms are not estimated: 0.
+    """
+    v = _check(q_variance, 5, "q_variance")
+    cov = np.zeros((6, 6))
+    cov[0, 0], cov[1, 1] = v[0], v[1]
+    cov[3, 3], cov[4, 4], cov[5, 5] = v[2], v[3], v[4]
+    return cov.ravel()
+
+
 def parse_odometry(msg: Odometry) -> tuple[int, np.ndarray]:
-    """Odometry -> (stamp_ns, x (10,)); Euler rates from the body rate (fails at phi_y = +-90 deg)."""
+    """Odometry -> (stamp_ns, x (10,)); Euler rates from the body rate (fails at phi_y = +-90 deg).
+
+    The twist is read in ``child_frame_id`` (the message's definition) and rotated to odom.
+    """
     stamp = stamp_to_ns(msg.header.stamp)
     p, o = msg.pose.pose.position, msg.pose.pose.orientation
     lin, ang = msg.twist.twist.linear, msg.twist.twist.angular
-    raw = np.array([p.x, p.y, o.x, o.y, o.z, o.w, lin.x, lin.y, ang.x, ang.y, ang.z])
+    raw = np.array([p.x, p.y, o.x, o.y, o.z, o.w, lin.x, lin.y, lin.z, ang.x, ang.y, ang.z])
     if not np.all(np.isfinite(raw)):
         raise MessageError("odometry: non-finite value")
     phi = quaternion_to_euler(o.x, o.y, o.z, o.w)
     e = euler_rate_matrix(*phi)
     if abs(np.linalg.det(e)) < 1e-9:
         raise MessageError("odometry: attitude at the Euler singularity (phi_y = +-90 deg)")
-    phi_dot = np.linalg.solve(e, raw[8:11])
-    return stamp, np.concatenate([[p.x, p.y], phi, [lin.x, lin.y], phi_dot])
+    phi_dot = np.linalg.solve(e, raw[9:12])
+    v_odom = rotation_matrix(*phi) @ raw[6:9]
+    return stamp, np.concatenate([[p.x, p.y], phi, v_odom[:2], phi_dot])
 
 
 # ---- path ---------------------------------------------------------------------------------------

@@ -64,7 +64,7 @@ class ObstaclesNodeConfig:
     tracked_radii: tuple[float, ...] = ()
     tracked_timeout: float = 1.0
     tracked_id_offset: int = 1000
-    tracked_twist_in_child_frame: bool = False
+    tracked_twist_in_child_frame: bool = True
     tracked_velocity_scale: float = 1.0
     diagnostics_period: float = 1.0
     use_sim_time: bool = True

@@ -23,6 +23,11 @@ measurement instant until a newer one arrives; a control period without a comman
 after its start is a deadline miss. A stale command is held, never replaced by zero torque: keeping
 balance is the controller's job.
 
+``ground_truth/odom``: nav_msgs/Odometry of the true state, twist in ``base_link`` (the
+message's definition), covariances all zero: the ground truth is the plant's own state, exact
+to float64 (docs/TF.md; a consumer reading zeros as "unknown", as sensor_msgs/Imu's convention
+does, loses nothing: this topic is for comparison, not for fusion).
+
 ``ground_truth/state``: position q, velocity q_dot, effort = the saturated wheel torques applied
 over the interval ending at the stamp (zero at t = 0), the pairing convention of the ESO.
 
