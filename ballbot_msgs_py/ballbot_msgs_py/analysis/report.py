@@ -8,6 +8,7 @@ Figures (PNG, matplotlib Agg), per robot (file names get ``<namespace>_`` with s
 ``euler.png``        phi_x, phi_y, phi_z: ground truth against the ESO estimate
 ``torques.png``      wheel torques: applied (ground truth) and commanded
 ``solve_time.png``   NMPC solve time per control step
+``animation.gif``    with ``--animate``: the run as an animation (see ``analysis.animation``)
 
 Scenario obstacles are drawn at their analytic positions; other obstacles the obstacle node
 published (tracked robots) come from the recorded ``ballbot/obstacles`` messages. ``summary.json`` has the keys of ``orchestrate.py run``'s.
@@ -23,7 +24,10 @@ import numpy as np
 
 from ballbot_msgs_py.errors import BallbotError
 
-SNAPSHOTS = 4
+#: Moving obstacles drawn as snapshots in trajectory.png: the ones that came closest.
+LABELLED_APPROACHES = 4
+#: Obstacles named in cbf.png's legend: the lowest minimum h.
+CBF_LEGEND_ENTRIES = 6
 
 
 def _plt():
@@ -33,7 +37,7 @@ def _plt():
     return plt
 
 
-def _obstacle_tracks(data, scenario, ns: str, t_truth: np.ndarray):
+def obstacle_tracks(data, scenario, ns: str, t_truth: np.ndarray):
     """{id: (stamps_s (K,), centres (K, 2), radius)} of every obstacle.
 
     Scenario obstacles (ids 0..M-1) at their analytic position on the ground-truth stamps (a
@@ -60,41 +64,83 @@ def _at(times: np.ndarray, values: np.ndarray, t: float) -> np.ndarray:
     return values[i]
 
 
-def closest_approaches(truth, tracks, t_end: float) -> np.ndarray:
-    """Snapshot instants [s]: start, end, and each moving obstacle's closest approach."""
-    out = [0.0, t_end]
+def _moving(centres: np.ndarray) -> bool:
+    return len(centres) > 1 and float(np.ptp(centres, axis=0).max()) > 1e-6
+
+
+def closest_approaches(truth, tracks, robot_radius: float = 0.0) -> list[tuple[float, float, int]]:
+    """Each moving obstacle's closest approach to the robot, closest first.
+
+    Returns
+    -------
+    list of ``(clearance [m], instant [s], obstacle id)``: clearance = centre distance minus
+    both radii, at the obstacle stamp where it is smallest (robot position interpolated).
+    """
+    out = []
     t = truth.t
-    for ts, centres, _ in tracks.values():
-        if t.size < 2 or len(centres) < 2 or np.ptp(centres, axis=0).max() <= 1e-6:
+    if t.size < 2:
+        return out
+    for oid, (ts, centres, radius) in tracks.items():
+        if not _moving(centres):
             continue
         px = np.interp(ts, t, truth.position[:, 0])
         py = np.interp(ts, t, truth.position[:, 1])
-        out.append(float(ts[np.argmin(np.hypot(px - centres[:, 0], py - centres[:, 1]))]))
-    out = np.unique(np.round(out, 1))
-    return out if out.size >= SNAPSHOTS else np.unique(np.round(np.concatenate(
-        [out, np.linspace(0.0, t_end, SNAPSHOTS)]), 1))
+        gap = np.hypot(px - centres[:, 0], py - centres[:, 1]) - radius - robot_radius
+        k = int(np.argmin(gap))
+        out.append((float(gap[k]), float(ts[k]), oid))
+    return sorted(out)
+
+
+def _label_offset(ax, robot_xy, obstacle_xy, placed: list) -> tuple[float, float]:
+    """Label offset [points]: from the robot away through the obstacle (labels sit outside
+    the path), turned or pushed further until it is clear of the labels already ``placed``
+    (their positions in points, appended to)."""
+    d = np.asarray(obstacle_xy, float) - np.asarray(robot_xy, float)
+    n = float(np.hypot(*d))
+    base = np.arctan2(d[1], d[0]) if n > 1e-9 else 0.0
+    to_points = 72.0 / ax.figure.dpi
+    anchor = ax.transData.transform(np.asarray(obstacle_xy, float)) * to_points
+    candidates = [(length, base + turn) for length in (30.0, 50.0, 70.0)
+                  for turn in np.radians((0, 35, -35, 70, -70, 180))]
+    for length, angle in candidates:
+        offset = np.array([np.cos(angle), np.sin(angle)]) * length
+        spot = anchor + offset
+        if all(abs(spot[0] - q[0]) > 45.0 or abs(spot[1] - q[1]) > 22.0 for q in placed):
+            break
+    placed.append(spot)
+    return float(offset[0]), float(offset[1])
 
 
 def fig_trajectory(plt, path, scenario, truth, ref, tracks, robot_radius, title):
     fig, ax = plt.subplots(figsize=(6.5, 6.0))
+    draw_trajectory(plt, ax, scenario, truth, ref, tracks, robot_radius, title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def draw_trajectory(plt, ax, scenario, truth, ref, tracks, robot_radius, title) -> None:
+    """x-y picture; only the ``LABELLED_APPROACHES`` closest approaches of moving obstacles are
+    drawn as snapshots (robot and obstacle at that instant, same colour, labelled), the other
+    movers only as thin tracks, so the picture stays legible with tens of movers."""
     t = truth.t
     t_end = float(t[-1]) if t.size else scenario.duration
-    instants = closest_approaches(truth, tracks, t_end)
+    approaches = closest_approaches(truth, tracks, robot_radius)
+    shown = sorted(approaches[:LABELLED_APPROACHES], key=lambda a: a[1])   # in time order
     cmap = plt.get_cmap("viridis")
+    colour = {oid: cmap(k / max(len(shown) - 1, 1)) for k, (_, _, oid) in enumerate(shown)}
+    crowd = len(tracks) > 12
     for oid, (ts, centres, radius) in tracks.items():
-        moving = np.ptp(centres, axis=0).max() > 1e-6 if len(centres) > 1 else False
-        if not moving:
+        if not _moving(centres):
             ax.add_patch(plt.Circle(centres[0], radius, color="tab:red", alpha=0.35))
             ax.add_patch(plt.Circle(centres[0], radius + robot_radius, fill=False,
                                     color="tab:red", ls=":"))
-            ax.annotate(f"O{oid}", centres[0], ha="center", va="center", fontsize=8)
+            if not crowd:
+                ax.annotate(f"O{oid}", centres[0], ha="center", va="center", fontsize=8)
             continue
-        ax.plot(centres[:, 0], centres[:, 1], color="tab:red", lw=0.8, ls="--", alpha=0.6)
-        for k, ti in enumerate(instants):
-            c = _at(ts, centres, ti)
-            ax.add_patch(plt.Circle(c, radius, color=cmap(k / max(len(instants) - 1, 1)),
-                                    alpha=0.35))
-            ax.annotate(f"O{oid}\n{ti:.1f}s", c, ha="center", va="center", fontsize=7)
+        ax.plot(centres[:, 0], centres[:, 1], color="tab:red", lw=0.6, ls="--",
+                alpha=0.6 if oid in colour else 0.25)
+        ax.plot(*centres[-1], ">", color="tab:red", ms=3, alpha=0.4)    # where it went
     if ref is not None:
         rt = np.linspace(0.0, t_end, 400)
         rp = ref.positions(rt)
@@ -102,24 +148,31 @@ def fig_trajectory(plt, path, scenario, truth, ref, tracks, robot_radius, title)
     if t.size:
         p = truth.position
         ax.plot(p[:, 0], p[:, 1], color="tab:blue", lw=1.8, label="ballbot (ground truth)")
-        for k, ti in enumerate(instants):
-            c = _at(t, p[:, :2], ti)
-            ax.plot(*c, "o", color=cmap(k / max(len(instants) - 1, 1)), ms=6, mec="k")
-            ax.annotate(f"{ti:.1f}s", c, xytext=(4, -10), textcoords="offset points",
-                        fontsize=7)
+        ax.set_aspect("equal")
+        ax.autoscale_view()
+        ax.apply_aspect()          # so transData (label placement) is the final one
+        placed: list = []
+        for clearance, ti, oid in shown:
+            ts, centres, radius = tracks[oid]
+            c, r_xy = _at(ts, centres, ti), _at(t, p[:, :2], ti)
+            ax.add_patch(plt.Circle(c, radius, color=colour[oid], alpha=0.55, zorder=6))
+            ax.plot(*r_xy, "o", color=colour[oid], ms=6, mec="k", zorder=7)
+            ax.annotate(f"O{oid} {ti:.1f}s\n{clearance:+.2f} m", c,
+                        xytext=_label_offset(ax, r_xy, c, placed), textcoords="offset points",
+                        ha="center", va="center", fontsize=7, zorder=8,
+                        arrowprops=dict(arrowstyle="-", lw=0.5, color="0.3"))
         ax.plot(*p[0, :2], "ks", ms=6, label="start")
     ax.set_aspect("equal")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
-    ax.set_title(title + ("  (markers: robot and obstacles at "
-                          + ", ".join(f"{ti:.1f}" for ti in instants) + " s)"
-                          if any(len(c) > 1 and np.ptp(c, axis=0).max() > 1e-6
-                                 for _, c, _ in tracks.values()) else ""), fontsize=9)
+    movers = len(approaches)
+    note = ""
+    if movers:
+        note = (f"  ({len(shown)} closest of {movers} movers at their closest approach; "
+                "label: id, instant, clearance)")
+    ax.set_title(title + note, fontsize=8)
     ax.grid(alpha=0.3)
     ax.legend(loc="upper left", fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 def fig_xy_time(plt, path, truth, ref, title):
@@ -157,16 +210,23 @@ def cbf_values(truth, tracks, robot_radius):
 
 def fig_cbf(plt, path, values, title):
     fig, ax = plt.subplots(figsize=(7, 3.8))
+    lowest = sorted((float(h.min()), oid) for oid, (_, h) in values.items() if h.size)
+    named = {oid for _, oid in lowest[:CBF_LEGEND_ENTRIES]}
     for oid, (ts, h) in sorted(values.items()):
-        ax.plot(ts, h, label=f"h_{oid} (min {h.min():.3f})" if h.size else f"h_{oid}")
+        if oid in named:
+            ax.plot(ts, h, label=f"h_{oid} (min {h.min():.3f})", zorder=3)
+        else:        # the others in grey: a crowd of 40 colours is no legend
+            ax.plot(ts, h, color="0.6", lw=0.6, alpha=0.6)
     ax.axhline(0.0, color="k", lw=1.0)
     ax.set_yscale("symlog", linthresh=0.05)     # resolves the approach to h = 0
     ax.set_xlabel("t [s]")
     ax.set_ylabel("h [m^2] (symlog)")
     ax.set_title(title + ": CBF per obstacle (safe when h >= 0)", fontsize=9)
     ax.grid(alpha=0.3)
-    if values:
-        ax.legend(fontsize=8, ncol=2)
+    if named:
+        ax.legend(fontsize=8, ncol=2, title=(f"lowest {len(named)} of {len(values)}"
+                                             if len(values) > len(named) else None),
+                  title_fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -248,8 +308,13 @@ def fig_solve(plt, path, t, ms, title):
     plt.close(fig)
 
 
-def make_report(bag: str, scenario_path: str | None, out: str) -> dict:
-    """Write the figures and ``summary.json`` of one bag into ``out``; return the summary."""
+def make_report(bag: str, scenario_path: str | None, out: str, animate: bool = False,
+                max_frames: int = 150) -> dict:
+    """Write the figures and ``summary.json`` of one bag into ``out``; return the summary.
+
+    With ``animate``, also ``animation.gif`` (and ``.mp4`` with ffmpeg) per robot, of at most
+    ``max_frames`` frames (:mod:`ballbot_msgs_py.analysis.animation`).
+    """
     from ballbot_msgs_py.analysis.run_data import Series, load_run_scenario, read_run
     from ballbot_msgs_py.analysis.run_metrics import build_summary
 
@@ -266,7 +331,7 @@ def make_report(bag: str, scenario_path: str | None, out: str) -> dict:
         title = f"{scenario.name}" + (f" / {ns}" if ns else "")
         truth = data.truth.get(ns, empty)
         ref = data.plans.get(ns) or spec.reference
-        tracks = _obstacle_tracks(data, scenario, ns, truth.t)
+        tracks = obstacle_tracks(data, scenario, ns, truth.t)
         figs = {
             "trajectory": lambda p: fig_trajectory(plt, p, scenario, truth, ref, tracks,
                                                    spec.radius, title),
@@ -281,6 +346,10 @@ def make_report(bag: str, scenario_path: str | None, out: str) -> dict:
             path = out_dir / f"{prefix}{name}.png"
             draw(path)
             files.append(str(path))
+        if animate:
+            from ballbot_msgs_py.analysis.animation import render_animation
+            files += render_animation(data, scenario, spec, out_dir, prefix,
+                                      max_frames=max_frames)
     summary = build_summary(
         scenario, {ns: s.as_tuple() for ns, s in data.truth.items()},
         {ns: s.as_tuple() for ns, s in data.estimate.items()}, data.diagnostics,
@@ -290,12 +359,21 @@ def make_report(bag: str, scenario_path: str | None, out: str) -> dict:
     return summary
 
 
-def main_report(bag: str, scenario_path: str | None, out: str) -> int:
+def main_report(bag: str, scenario_path: str | None, out: str, animate: bool = False,
+                max_frames: int = 150) -> int:
     """CLI entry: one line and exit 2 on an unreadable bag or scenario."""
+    if max_frames < 1:
+        print(f"orchestrate.py report: error: --frames: must be >= 1, got {max_frames}",
+              file=sys.stderr)
+        return 2
     try:
-        summary = make_report(bag, scenario_path, out)
+        summary = make_report(bag, scenario_path, out, animate=animate, max_frames=max_frames)
     except BallbotError as exc:
         print(f"orchestrate.py report: error: {exc}", file=sys.stderr)
         return 2
-    print(f"report: {len(summary['figures'])} figures and summary.json in {out}")
+    files = summary["figures"]
+    pictures = sum(f.endswith(".png") for f in files)
+    movies = len(files) - pictures
+    print(f"report: {pictures} figures, {f'{movies} animations, ' if movies else ''}"
+          f"summary.json in {out}")
     return 0

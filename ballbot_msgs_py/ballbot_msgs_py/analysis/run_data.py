@@ -93,6 +93,10 @@ class RunData:
     plans: dict = dataclasses.field(default_factory=dict)          # ns -> PathReference
     obstacles: dict = dataclasses.field(default_factory=dict)      # ns -> [(stamp_ns, [ObstacleEstimate])]
     diagnostics: list = dataclasses.field(default_factory=list)    # (stamp_ns, name, {k: v})
+    # ns -> [(stamp_ns, (K, 2) x-y [m])]: the controller's predicted path at each solve
+    predicted_paths: dict = dataclasses.field(default_factory=dict)
+    # ns -> [(stamp_ns, {obstacle id: (K, 2) predicted centres [m]})] (display strips)
+    obstacle_predictions: dict = dataclasses.field(default_factory=dict)
     wall_time_s: float = 0.0       # between the first and the last ground truth sent
     sim_span_s: float = 0.0        # sim time covered by wall_time_s
     topic_counts: dict = dataclasses.field(default_factory=dict)
@@ -105,6 +109,22 @@ def _split(topic: str, suffix: str) -> str | None:
     if topic.endswith("/" + suffix):
         return topic[1:-len(suffix) - 1]
     return None
+
+
+def _path_xy(msg) -> np.ndarray:
+    """(K, 2) x-y [m] of a nav_msgs/Path."""
+    return np.array([[p.pose.position.x, p.pose.position.y] for p in msg.poses],
+                    dtype=float).reshape(-1, 2)
+
+
+def _prediction_strips(msg) -> dict[int, np.ndarray]:
+    """{obstacle id: (K, 2)} of the ``obstacle_predictions`` LINE_STRIP markers (``msg`` as
+    the bag decoder builds it, without the message class's constants)."""
+    from visualization_msgs.msg import Marker
+
+    from ballbot_msgs_py.obstacle_markers import NS_PREDICTIONS
+    return {m.id: np.array([[pt.x, pt.y] for pt in m.points], dtype=float).reshape(-1, 2)
+            for m in msg.markers if m.ns == NS_PREDICTIONS and m.action == Marker.ADD}
 
 
 def read_run(path: str | Path) -> RunData:
@@ -148,6 +168,11 @@ def read_run(path: str | Path) -> RunData:
                                 truth_times.append((_ns(msg.header.stamp), message.publish_time))
                             break
                     else:
+                        ns = _split(topic, topics.PREDICTED_PATH)
+                        if ns is not None:
+                            data.predicted_paths.setdefault(ns, []).append(
+                                (_ns(msg.header.stamp), _path_xy(msg)))
+                            continue
                         ns = _split(topic, topics.PLAN)
                         if ns is not None and msg.poses:
                             times = np.array([_ns(p.header.stamp) * 1e-9 for p in msg.poses])
@@ -160,6 +185,8 @@ def read_run(path: str | Path) -> RunData:
                             obs = decode(msg).obstacles
                             stamp = obs[0].stamp_ns if obs else _ns(msg.markers[0].header.stamp)
                             data.obstacles.setdefault(ns, []).append((stamp, obs))
+                            data.obstacle_predictions.setdefault(ns, []).append(
+                                (stamp, _prediction_strips(msg)))
         except (McapError, OSError, ValueError, KeyError, EOFError, IndexError, struct.error,
                 zlib.error, AttributeError, TypeError, UnicodeDecodeError) as exc:
             # a flipped byte surfaces from deep inside the CDR decoder as any of these

@@ -60,13 +60,19 @@ def report_parser(prog: str = "report") -> argparse.ArgumentParser:
     p.add_argument("--scenario", metavar="YAML",
                    help="scenario file (default: the one recorded in the bag)")
     p.add_argument("--out", metavar="DIR", required=True, help="output directory")
+    p.add_argument("--animate", action="store_true",
+                   help="also write animation.gif (and animation.mp4 where ffmpeg is present): "
+                   "robot, tilt arrow, obstacles with their predictions, predicted path")
+    p.add_argument("--frames", type=int, default=150, metavar="N",
+                   help="at most N animation frames, evenly spaced over the run (150)")
     return p
 
 
 def report_main(argv: Sequence[str] | None = None, prog: str = "report") -> int:
     args = report_parser(prog).parse_args(list(sys.argv[1:] if argv is None else argv))
     from ballbot_msgs_py.analysis.report import main_report
-    return main_report(args.bag, args.scenario, args.out)
+    return main_report(args.bag, args.scenario, args.out, animate=args.animate,
+                       max_frames=args.frames)
 
 
 def demo_parser(prog: str = "demo") -> argparse.ArgumentParser:
