@@ -5,7 +5,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: venv system-deps test test-fast demo bench soak clean
+.PHONY: venv precompile system-deps test test-fast demo bench soak clean
 
 venv: $(STAMP)
 
@@ -29,7 +29,14 @@ $(STAMP): requirements.txt $(foreach p,$(PACKAGES),$(p)/setup.py) $(wildcard too
 	bash tools/tf2_msgs/build.sh $(VENV) build/tf2_msgs
 	$(PY) -m pip uninstall --quiet -y ballbot 2>/dev/null || true
 	$(foreach p,$(PACKAGES),$(PY) -m pip install --quiet --no-deps --config-settings editable_mode=compat -e ./$(p) &&) true
+	@# Compile the CasADi functions of a default run into the user's cache (XDG_CACHE_HOME/ballbot)
+	@# now, so the first run does not wait for the compiler; a failure only costs that wait later.
+	$(PY) -m ballbot_control.precompile || echo "note: precompile failed; nodes compile on first use"
 	@touch $(STAMP)
+
+# Again after clearing the cache (or changing config/*.yaml): only missing functions are built.
+precompile: $(STAMP)
+	$(PY) -m ballbot_control.precompile
 
 test: $(STAMP) system-deps
 	$(PY) -m pytest -q

@@ -13,5 +13,5 @@ eso_node:
     mode: lockstep              # lockstep | realtime (no waiting; latest command, zero before any)
     torque_limit: 10.0          # N m, must equal sim_node's torque_limit (the plant clips the commands)
     max_pending: 2000           # measurements held while waiting for a command (then dropped)
-    compile_model: true         # compile b(q)u and f_known to C (cached in .casadi_cache)
+    compile_model: true         # compile b(q)u and f_known to C (cached in ~/.cache/ballbot)
     diagnostics_period: 1.0     # s of sim time between /diagnostics messages

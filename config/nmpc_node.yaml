@@ -26,7 +26,7 @@ nmpc_node:
       sqp_iterations: 1         # Gauss-Newton SQP iterations per control step
       initial_sqp_iterations: 30  # on the first step (cold start)
       max_iter: 200             # IPOPT iterations
-      compile: true             # compile the RTI's stage function to C (cached in .casadi_cache)
+      compile: true             # compile the RTI's stage function to C (cached in ~/.cache/ballbot)
       weights_q: [1.0, 1.0, 1.0, 1.0, 1.0]      # Table 1's Q = I5 on q - q_r
       weights_qdot: [0.1, 0.1, 0.1, 0.1, 0.1]   # on q_dot - q_dot_r
       weights_u: [0.1, 0.1, 0.1]                # input effort (Table 1 gives none)

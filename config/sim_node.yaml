@@ -22,4 +22,4 @@ sim_node:
     min_ground_truth_subscribers: 0   # wait for this many matched ground_truth/state subscribers (orchestrator: monitor + recorder), so no run loses its first instants
     min_clock_subscribers: 0  # wait for this many matched /clock subscriptions (orchestrator: the obstacle node's two and each controller's time source), so t = 0 reaches every sim-time node
     start_timeout: 0.0        # give up if no peers after this long [wall s]; 0 = wait forever
-    compile: true             # compile the RK4 integrator to C (cached in .casadi_cache/)
+    compile: true             # compile the RK4 integrator to C (cached in ~/.cache/ballbot)
