@@ -40,12 +40,13 @@ from ballbot_msgs_py import topics
 from ballbot_msgs_py.config import require, to_flat_dict
 from ballbot_msgs_py.conversions import (MessageError, diagnostic_array, diagnostic_status,
                                          odometry_msg, parse_measurement, parse_torque_cmd,
-                                         pose_covariance_from_q,
+                                         odometry_transform, pose_covariance_from_q,
                                          state_msg)
 from ballbot_msgs_py.node_runtime import run_node
-from ballbot_msgs_py.qos import DIAGNOSTICS, STREAM, subscribe
+from ballbot_msgs_py.qos import DIAGNOSTICS, STREAM, TF, subscribe
 from ballbot_sim.dynamics import BallbotModel, ModelParams
 from diagnostic_msgs.msg import DiagnosticArray
+from tf2_msgs.msg import TFMessage
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
@@ -152,6 +153,8 @@ class EsoNode(Node):
 
         self.estimate_pub = self.create_publisher(JointState, topics.ESTIMATE, STREAM)
         self.odom_pub = self.create_publisher(Odometry, topics.ODOM, STREAM)
+        # odom -> base_link of every published estimate (the control rate or faster)
+        self.tf_pub = self.create_publisher(TFMessage, topics.TF, TF)
         self.diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, DIAGNOSTICS)
         subscribe(self, JointState, topics.WHEEL_TORQUE_CMD, self._on_command, STREAM)
         subscribe(self, JointState, topics.MEASUREMENT, self._on_measurement, STREAM)
@@ -254,10 +257,13 @@ class EsoNode(Node):
         # odom only when someone listens (another robot's obstacle node, a recorder, RViz):
         # building and publishing it cost ~100 us in the lockstep chain (measured)
         odom = None
-        if self.odom_pub.get_subscription_count() > 0:
+        want_tf = self.tf_pub.get_subscription_count() > 0
+        if want_tf or self.odom_pub.get_subscription_count() > 0:
             odom = odometry_msg(stamp_ns, est.state,
                                 pose_covariance=pose_covariance_from_q(self._residual_var))
             self.odom_pub.publish(odom)
+            if want_tf:
+                self.tf_pub.publish(TFMessage(transforms=[odometry_transform(odom)]))
         self._last_published = (stamp_ns, msg, odom)
         self.counts["published"] += 1
 

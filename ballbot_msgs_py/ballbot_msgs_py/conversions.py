@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import PoseStamped
+from geometry_msgs.msg import PoseStamped, TransformStamped
 from nav_msgs.msg import Odometry, Path
 from sensor_msgs.msg import JointState
 
@@ -272,6 +272,17 @@ def odometry_msg(stamp_ns: int, x: Any, frame_id: str = ODOM_FRAME,
     ang = msg.twist.twist.angular
     ang.x, ang.y, ang.z = cy * cz * dx + sz * dy, -cy * sz * dx + cz * dy, sy * dx + dz
     return msg
+
+
+def odometry_transform(odom: Odometry, child_frame_id: str | None = None) -> TransformStamped:
+    """The TF transform ``header.frame_id -> child_frame_id`` of an Odometry's pose (same stamp)."""
+    tf = TransformStamped()
+    tf.header = odom.header
+    tf.child_frame_id = child_frame_id or odom.child_frame_id
+    p, t = odom.pose.pose.position, tf.transform.translation
+    t.x, t.y, t.z = p.x, p.y, p.z
+    tf.transform.rotation = odom.pose.pose.orientation
+    return tf
 
 
 def pose_covariance_from_q(q_variance: Any) -> np.ndarray:

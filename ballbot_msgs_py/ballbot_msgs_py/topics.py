@@ -16,6 +16,9 @@ topic                                     type                            publis
 ``ballbot/obstacles``                     visualization_msgs/MarkerArray  obstacles_node
 ``ballbot/plan``                          nav_msgs/Path                   orchestrator/planner
 ``ballbot/nmpc/predicted_path``           nav_msgs/Path                   nmpc_node
+``tf`` (``/tf`` at the root namespace)     tf2_msgs/TFMessage              eso_node, sim_node
+``tf_static``                             tf2_msgs/TFMessage (latched)    eso_node
+``robot_description``                     std_msgs/String (latched)       eso_node
 ``/diagnostics``                          diagnostic_msgs/DiagnosticArray every node
 ========================================  ==============================  ===================
 """
@@ -36,9 +39,15 @@ OBSTACLES = "ballbot/obstacles"
 PLAN = "ballbot/plan"
 PREDICTED_PATH = "ballbot/nmpc/predicted_path"
 CMD_VEL = "ballbot/cmd_vel"
+#: relative, as Nav2's namespaced robots use them: ``/tf`` at the root namespace, ``/robot1/tf``
+TF = "tf"
+TF_STATIC = "tf_static"
+ROBOT_DESCRIPTION = "robot_description"
 
 ODOM_FRAME = "odom"
 BASE_FRAME = "base_link"
+#: child frame of the ground truth's odom transform, beside the estimate's base_link
+GROUND_TRUTH_FRAME = "base_link_ground_truth"
 
 #: Generalized-coordinate names, in the order of q = [x, y, phi_x, phi_y, phi_z].
 COORDINATE_NAMES = ("x", "y", "phi_x", "phi_y", "phi_z")

@@ -49,11 +49,12 @@ from rosgraph_msgs.msg import Clock
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import JointState
 from diagnostic_msgs.msg import DiagnosticArray
+from tf2_msgs.msg import TFMessage
 
 from ballbot_msgs_py import conversions as cv
 from ballbot_msgs_py import topics
 from ballbot_msgs_py.node_runtime import run_node
-from ballbot_msgs_py.qos import CLOCK, DIAGNOSTICS, STREAM, subscribe
+from ballbot_msgs_py.qos import CLOCK, DIAGNOSTICS, STREAM, TF, subscribe
 from ballbot_sim.errors import EXIT_SIM_ERROR, SimError
 from ballbot_sim.sim_core import SimConfig, SimCore
 
@@ -80,6 +81,7 @@ class SimNode(Node):
         self._clock_pub = self.create_publisher(Clock, topics.CLOCK, CLOCK)
         self._diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, DIAGNOSTICS)
         self._meas_pubs, self._gt_state_pubs, self._gt_odom_pubs = [], [], []
+        self._gt_tf_pubs = []
         self._cmd_topics = []
         for i, ns in enumerate(config.robot_namespaces):
             self._meas_pubs.append(self.create_publisher(
@@ -88,6 +90,8 @@ class SimNode(Node):
                 JointState, _topic(ns, topics.GROUND_TRUTH_STATE), STREAM))
             self._gt_odom_pubs.append(self.create_publisher(
                 Odometry, _topic(ns, topics.GROUND_TRUTH_ODOM), STREAM))
+            # odom -> base_link_ground_truth, beside the estimate's base_link in a viewer
+            self._gt_tf_pubs.append(self.create_publisher(TFMessage, _topic(ns, topics.TF), TF))
             cmd_topic = _topic(ns, topics.WHEEL_TORQUE_CMD)
             subscribe(self, JointState, cmd_topic,
                       lambda msg, i=i: self._on_command(i, msg), STREAM)
@@ -155,8 +159,13 @@ class SimNode(Node):
                 x = states[i]
                 self._gt_state_pubs[i].publish(cv.state_msg(t_ns, x[:5], x[5:], self.core.u[i]))
                 # only when someone listens (a recorder, RViz): it is on the lockstep path
-                if self._gt_odom_pubs[i].get_subscription_count() > 0:
-                    self._gt_odom_pubs[i].publish(cv.odometry_msg(t_ns, x))
+                want_tf = self._gt_tf_pubs[i].get_subscription_count() > 0
+                if want_tf or self._gt_odom_pubs[i].get_subscription_count() > 0:
+                    odom = cv.odometry_msg(t_ns, x)
+                    self._gt_odom_pubs[i].publish(odom)
+                    if want_tf:
+                        self._gt_tf_pubs[i].publish(TFMessage(transforms=[
+                            cv.odometry_transform(odom, topics.GROUND_TRUTH_FRAME)]))
         if t_ns > 0 and self.core.is_diagnostics_instant(t_ns):
             self._publish_diagnostics("running")
         self._last_send_wall = time.monotonic()

@@ -1,0 +1,104 @@
+"""One real `orchestrate.py run --bag` checked for ROS conventions other stacks rely on.
+
+* nav_msgs/Odometry: the twist is in ``child_frame_id``. Rotated to odom by the pose's own
+  orientation, it matches the time derivative of the position (central differences of the
+  recorded poses, an independent truth) and has no vertical part (the ball rolls on the floor),
+  while in base_link the tilted body sees a vertical component.
+* TF: ``/tf`` carries odom -> base_link at every estimate, equal to the ESO odometry's pose of the
+  same stamp, and odom -> base_link_ground_truth at every ground-truth instant; the bag stores
+  the complete tf2_msgs/TFMessage definition (schema text), as rosbag2 would.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from tests.ros_harness import REPO
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+DURATION = 2.0
+
+
+@pytest.fixture(scope="module")
+def run_bag(tmp_path_factory):
+    base = tmp_path_factory.mktemp("interop_run")
+    bag = base / "bag"
+    proc = subprocess.run(
+        [sys.executable, str(REPO / "orchestrate.py"), "run",
+         str(REPO / "config" / "scenarios" / "paper_moving.yaml"), "--duration", str(DURATION),
+         "--bag", str(bag), "--out", str(base / "out"), "--quiet"],
+        cwd=REPO, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    from ballbot_msgs_py.bag.reader import BagReader
+    return BagReader(bag)
+
+
+def _messages(reader, topic, cls):
+    from rclpy.serialization import deserialize_message
+    return [deserialize_message(m.data, cls) for m in reader.messages([topic])]
+
+
+def _odometry(reader, topic):
+    """Unique stamps (N,) [ns], states (N, 10), body-frame linear twists (N, 3)."""
+    from nav_msgs.msg import Odometry
+
+    from ballbot_msgs_py.conversions import parse_odometry
+    rows = {}
+    for msg in _messages(reader, topic, Odometry):
+        assert (msg.header.frame_id, msg.child_frame_id) == ("odom", "base_link")
+        stamp, x = parse_odometry(msg)
+        lin = msg.twist.twist.linear
+        rows[stamp] = (x, np.array([lin.x, lin.y, lin.z]))
+    stamps = np.array(sorted(rows))
+    return (stamps, np.array([rows[s][0] for s in stamps]),
+            np.array([rows[s][1] for s in stamps]))
+
+
+@pytest.mark.parametrize("topic, tolerance", [("/ballbot/ground_truth/odom", 0.02),
+                                              ("/ballbot/odom", 0.04)])
+def test_odometry_twist_is_in_the_child_frame(run_bag, topic, tolerance):
+    from ballbot_msgs_py.conversions import rotation_matrix
+    stamps, states, body = _odometry(run_bag, topic)
+    assert len(stamps) > 50
+    t = stamps * 1e-9
+    derivative = (states[2:, :2] - states[:-2, :2]) / (t[2:] - t[:-2])[:, None]
+    in_odom = np.array([rotation_matrix(*x[2:5]) @ v for x, v in zip(states, body)])[1:-1]
+    assert np.abs(derivative).max() > 0.2                      # the robot moved
+    np.testing.assert_allclose(in_odom[:, :2], derivative, atol=tolerance)
+    np.testing.assert_allclose(in_odom[:, 2], 0.0, atol=1e-9)  # rolling on the floor
+    assert np.abs(body[:, 2]).max() > 0.01                     # the tilted body's frame
+
+
+def test_tf_in_the_bag_matches_the_odometry(run_bag):
+    from tf2_msgs.msg import TFMessage
+    transforms = [tf for msg in _messages(run_bag, "/tf", TFMessage) for tf in msg.transforms]
+    by_child: dict[str, dict[int, object]] = {}
+    for tf in transforms:
+        assert tf.header.frame_id == "odom"
+        stamp = tf.header.stamp.sec * 1_000_000_000 + tf.header.stamp.nanosec
+        by_child.setdefault(tf.child_frame_id, {})[stamp] = tf
+    assert set(by_child) == {"base_link", "base_link_ground_truth"}
+    from nav_msgs.msg import Odometry
+    for child, topic in (("base_link", "/ballbot/odom"),
+                         ("base_link_ground_truth", "/ballbot/ground_truth/odom")):
+        odoms = {m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec: m
+                 for m in _messages(run_bag, topic, Odometry)}
+        assert set(by_child[child]) == set(odoms), child        # one transform per odometry
+        for stamp, tf in by_child[child].items():
+            pose = odoms[stamp].pose.pose
+            tr, rot = tf.transform.translation, tf.transform.rotation
+            assert (tr.x, tr.y, tr.z) == (pose.position.x, pose.position.y, pose.position.z)
+            assert (rot.x, rot.y, rot.z, rot.w) == (pose.orientation.x, pose.orientation.y,
+                                                    pose.orientation.z, pose.orientation.w)
+    # at the control rate or faster: 50 Hz estimates over DURATION s
+    assert len(by_child["base_link"]) >= int(DURATION * 50)
+    info = {t.name: t for t in run_bag.topics}["/tf"]
+    assert info.type == "tf2_msgs/msg/TFMessage" and info.schema_encoding == "ros2msg"
+    assert info.schema_text.startswith("geometry_msgs/TransformStamped[] transforms")
+    assert "MSG: geometry_msgs/TransformStamped" in info.schema_text
+    assert "MSG: builtin_interfaces/Time" in info.schema_text
