@@ -5,7 +5,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: venv precompile system-deps test test-fast demo bench soak clean
+.PHONY: venv precompile system-deps test test-fast demo bench soak campaign clean
 
 venv: $(STAMP)
 
@@ -52,6 +52,10 @@ bench: $(STAMP)
 
 soak: $(STAMP)
 	$(PY) -m tests.bench --soak --out out/soak.json
+
+# The standard safety campaign (640 runs; resumable: run it again to continue).
+campaign: $(STAMP)
+	$(PY) orchestrate.py campaign config/campaigns/safety.yaml --out out/campaign
 
 clean:
 	rm -rf out .pytest_cache build *.egg-info

@@ -23,6 +23,9 @@ it what a bag holds; both therefore agree on the definitions:
 ``real_time_factor``
     sim time over wall time, both measured between the first and the last ground-truth message
     (:func:`real_time_factor`): start-up (compilation, discovery) and shutdown are excluded.
+``max_speed_m_s``, ``stopped_and_held``, ``stop``
+    see :mod:`ballbot_msgs_py.analysis.motion_metrics` (``stopped_and_held`` is None unless the
+    reference ends inside an obstacle).
 """
 
 from __future__ import annotations
@@ -31,6 +34,8 @@ import math
 from collections.abc import Mapping, Sequence
 
 import numpy as np
+
+from ballbot_msgs_py.analysis.motion_metrics import motion_metrics
 
 #: Indices of phi_x, phi_y in q and of their rates in q_dot.
 TILT = (2, 3)
@@ -318,6 +323,11 @@ def build_summary(scenario, truth: Mapping[str, tuple], estimate: Mapping[str, t
                 others.append((np.asarray(s_o) * 1e-9, np.asarray(q_o)[:, :2], other.radius))
         metrics = summarize(scenario=scenario, times=t, q=q, robot_index=i, others=others,
                             reference=references.get(spec.namespace))
+        motion = motion_metrics(scenario if len(specs) == 1 else None, t, q,
+                                qd if len(t) == len(qd) else None, spec.radius)
+        metrics["max_speed_m_s"] = motion["max_speed_m_s"]
+        if len(specs) == 1:
+            metrics.update(stopped_and_held=motion["stopped_and_held"], stop=motion["stop"])
         e_stamps, e_q, e_qd = estimate.get(spec.namespace, ((), np.zeros((0, 5)),
                                                             np.zeros((0, 5))))
         metrics["eso_rmse"] = eso_rmse(stamps, q, qd, e_stamps, e_q, e_qd)
@@ -338,6 +348,9 @@ def build_summary(scenario, truth: Mapping[str, tuple], estimate: Mapping[str, t
         "final_error_m": worst("final_error_m", max),
         "tracking_rmse_m": worst("tracking_rmse_m", max),
         "max_tilt_deg": worst("max_tilt_deg", max),
+        "max_speed_m_s": worst("max_speed_m_s", max),
+        "stopped_and_held": per_robot[specs[0].namespace].get("stopped_and_held"),
+        "stop": per_robot[specs[0].namespace].get("stop"),
         "eso_rmse": {k: worst_eso(per_robot, k) for k in ("angles_deg", "rates_deg_s")},
     }
     summary.update(diagnostic_figures(diagnostics))

@@ -4,6 +4,8 @@
         [--no-disturbance-compensation] [--params FILE] [--domain-id N] [--duration S]
     report BAG [--scenario YAML] --out DIR
     demo [--out DIR]
+    campaign SPEC.yaml --out DIR [--jobs N] [--runs N] [--seed S] [--scheduler ADDRESS]
+        [--bags none|failed|all] [--domain-base N]
     record -o DIR (--topics T ... | --all) | play BAG [...] | info BAG
 
 Commands are looked up in ``COMMANDS`` (name -> (module, function, summary)) and imported only
@@ -24,6 +26,8 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
                "figures and summary.json from a bag alone"),
     "demo": ("ballbot_msgs_py.orchestrator.cli", "demo_main",
              "the paper's section 4: three runs, bags, figures, a markdown table"),
+    "campaign": ("ballbot_msgs_py.campaign.cli", "campaign_main",
+                 "many generated scenarios as real runs: results.csv, summary.md, plots"),
     "record": ("ballbot_msgs_py.bag.cli", "record_main",
                "record topics into a rosbag2 MCAP bag"),
     "play": ("ballbot_msgs_py.bag.cli", "play_main",

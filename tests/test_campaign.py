@@ -1,0 +1,130 @@
+"""Campaigns of real runs: local pool and Dask cluster agree, a failed run is recorded, a killed
+campaign leaves nothing running and resumes keeping its finished runs."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from ballbot_msgs_py.campaign.results import TIMING_COLUMNS
+from tests.ros_harness import REPO
+
+pytestmark = pytest.mark.slow
+
+SMOKE = REPO / "config" / "campaigns" / "smoke.yaml"
+ORCH = [sys.executable, str(REPO / "orchestrate.py")]
+#: campaign runs take domains of their own (BALLBOT_CAMPAIGN_DOMAIN_BASE, 8 of them)
+DOMAINS = ["--domain-base", os.environ.get("BALLBOT_CAMPAIGN_DOMAIN_BASE", "150"),
+           "--domain-count", "8"]
+
+
+def _campaign(out: Path, *extra: str, timeout: float = 600.0) -> subprocess.CompletedProcess:
+    return subprocess.run([*ORCH, "campaign", str(SMOKE), "--out", str(out), *DOMAINS, *extra],
+                          cwd=REPO, capture_output=True, text=True, timeout=timeout)
+
+
+def _rows(out: Path) -> list[dict]:
+    with open(out / "results.csv", newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def _processes_mentioning(text: str) -> list[str]:
+    found = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit() or int(entry.name) == os.getpid():
+            continue
+        try:
+            cmd = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            state = (entry / "stat").read_text().split(")")[-1].split()[0]
+        except OSError:
+            continue
+        if text in cmd and state != "Z":
+            found.append(f"{entry.name}: {cmd.strip()}")
+    return found
+
+
+def _wait_gone(text: str, timeout: float = 40.0) -> list[str]:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        left = _processes_mentioning(text)
+        if not left:
+            return []
+        time.sleep(0.5)
+    return _processes_mentioning(text)
+
+
+def test_local_pool_and_dask_cluster_give_the_same_rows(tmp_path):
+    distributed = pytest.importorskip("distributed")
+    local = _campaign(tmp_path / "local", "--jobs", "2")
+    assert local.returncode == 0, local.stderr
+    rows = _rows(tmp_path / "local")
+    assert [r["run_id"] for r in rows] == ["crossing_000_v0", "tilted_start_000_v0",
+                                           "broken_000_v0", "crossing_001_v0"]
+    by_id = {r["run_id"]: r for r in rows}
+    # the injected failure is recorded, with the node and its exit, and the rest went on
+    assert by_id["broken_000_v0"]["status"] == "failed"
+    assert "nmpc_node" in by_id["broken_000_v0"]["reason"]
+    for run_id in ("crossing_000_v0", "tilted_start_000_v0", "crossing_001_v0"):
+        row = by_id[run_id]
+        assert row["status"] == "completed", row
+        assert float(row["sim_time_s"]) == pytest.approx(4.0, abs=0.02)
+        assert row["min_clearance_m"] and row["max_speed_m_s"] and row["nmpc_solve_p95_ms"]
+        summary = json.loads((tmp_path / "local" / "runs" / run_id / "summary.json").read_text())
+        assert float(row["min_clearance_m"]) == summary["min_clearance_m"]
+    summary_md = (tmp_path / "local" / "summary.md").read_text()
+    assert "| crossing | default | 2 |" in summary_md and "broken_000_v0" in summary_md
+    for png in ("success_rate.png", "clearance.png", "solve_time.png"):
+        assert (tmp_path / "local" / png).read_bytes()[:4] == b"\x89PNG"
+
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster:
+        dask = _campaign(tmp_path / "dask", "--scheduler", cluster.scheduler_address)
+    assert dask.returncode == 0, dask.stderr
+    assert "2 workers" in dask.stderr
+
+    def comparable(row):
+        return {k: v for k, v in row.items() if k not in TIMING_COLUMNS}
+
+    # lockstep is exact: the same seed gives the same rows, whatever executed them
+    assert [comparable(r) for r in _rows(tmp_path / "dask")] == [comparable(r) for r in rows]
+    assert _wait_gone(str(tmp_path)) == []
+
+
+def test_killed_campaign_leaves_nothing_running_and_resumes(tmp_path):
+    out = tmp_path / "campaign"
+    first = subprocess.Popen([*ORCH, "campaign", str(SMOKE), "--out", str(out), "--runs", "1",
+                              "--jobs", "1", *DOMAINS], cwd=REPO, stdout=subprocess.DEVNULL,
+                             stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 300.0
+        done = out / "runs" / "crossing_000_v0" / "result.json"
+        while not done.exists() and time.monotonic() < deadline and first.poll() is None:
+            time.sleep(0.2)
+        assert done.exists(), first.stderr.read() if first.poll() is not None else "no result"
+        time.sleep(3.0)                   # the next run is starting its nodes
+        first.send_signal(signal.SIGKILL)
+        first.wait(timeout=10)
+    finally:
+        if first.poll() is None:
+            first.kill()
+    # the run in flight stops its nodes (PR_SET_PDEATHSIG -> SIGTERM -> clean stop)
+    assert _wait_gone(str(out)) == []
+    kept = done.stat().st_mtime_ns
+    assert [r["run_id"] for r in _rows(out)] == ["crossing_000_v0"]
+
+    again = _campaign(out, "--runs", "1", "--jobs", "1")
+    assert again.returncode == 0, again.stderr
+    assert "3 runs (1 already finished, 2 to run)" in again.stderr
+    assert done.stat().st_mtime_ns == kept                # the finished run was not redone
+    rows = _rows(out)
+    assert [r["run_id"] for r in rows] == ["crossing_000_v0", "tilted_start_000_v0",
+                                           "broken_000_v0"]
+    assert [r["status"] for r in rows] == ["completed", "completed", "failed"]
