@@ -102,3 +102,52 @@ def test_tf_in_the_bag_matches_the_odometry(run_bag):
     assert info.schema_text.startswith("geometry_msgs/TransformStamped[] transforms")
     assert "MSG: geometry_msgs/TransformStamped" in info.schema_text
     assert "MSG: builtin_interfaces/Time" in info.schema_text
+
+
+def test_robot_description_and_tf_static_reach_a_late_subscriber(node_processes, tmp_path):
+    """The ESO node's URDF and fixed frames arrive to a subscriber that starts after them."""
+    import time
+    import xml.etree.ElementTree as ET
+
+    import rclpy
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import String
+    from tf2_msgs.msg import TFMessage
+
+    from ballbot_sim.dynamics import ModelParams, wheel_directions
+    from tests.ros_harness import CONFIG, NodeProcess
+    eso = NodeProcess("ballbot_control.eso_node", [
+        "--params-file", str(CONFIG / "model.yaml"), "--params-file", str(CONFIG / "eso_node.yaml")],
+        tmp_path)
+    node_processes.append(eso)
+    time.sleep(8.0)      # the node has published both long before this subscriber exists
+    rclpy.init()
+    try:
+        node = rclpy.create_node("late_subscriber")
+        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        got: dict[str, object] = {}
+        node.create_subscription(String, "/robot_description",
+                                 lambda m: got.setdefault("urdf", m.data), latched)
+        node.create_subscription(TFMessage, "/tf_static",
+                                 lambda m: got.setdefault("static", m), latched)
+        deadline = time.monotonic() + 30.0
+        while time.monotonic() < deadline and len(got) < 2:
+            rclpy.spin_once(node, timeout_sec=0.1)
+        assert len(got) == 2, eso.logs()
+        robot = ET.fromstring(got["urdf"])
+        params = ModelParams()
+        links = {link.get("name") for link in robot.iter("link")}
+        assert links == {"base_link", "ball", "body", "wheel_1", "wheel_2", "wheel_3"}
+        radius = [float(s.get("radius")) for s in robot.iter("sphere")]
+        assert radius == [params.r_b]                      # Table 1's ball radius
+        frames = {tf.child_frame_id: tf for tf in got["static"].transforms}
+        assert set(frames) == links - {"base_link"}
+        for i, (n_i, _, _) in enumerate(wheel_directions(params), start=1):
+            t = frames[f"wheel_{i}"].transform.translation
+            # the wheel touches the ball: its centre at r_b + r_c along the contact direction
+            np.testing.assert_allclose([t.x, t.y, t.z], (params.r_b + params.r_c) * n_i,
+                                       atol=1e-12)
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown()

@@ -43,7 +43,10 @@ from ballbot_msgs_py.conversions import (MessageError, diagnostic_array, diagnos
                                          odometry_transform, pose_covariance_from_q,
                                          state_msg)
 from ballbot_msgs_py.node_runtime import run_node
-from ballbot_msgs_py.qos import DIAGNOSTICS, STREAM, TF, subscribe
+from ballbot_msgs_py.qos import DIAGNOSTICS, LATCHED, STREAM, TF, TF_STATIC, subscribe
+from ballbot_sim.robot_model import fixed_frames, urdf
+from geometry_msgs.msg import TransformStamped
+from std_msgs.msg import String
 from ballbot_sim.dynamics import BallbotModel, ModelParams
 from diagnostic_msgs.msg import DiagnosticArray
 from tf2_msgs.msg import TFMessage
@@ -155,6 +158,7 @@ class EsoNode(Node):
         self.odom_pub = self.create_publisher(Odometry, topics.ODOM, STREAM)
         # odom -> base_link of every published estimate (the control rate or faster)
         self.tf_pub = self.create_publisher(TFMessage, topics.TF, TF)
+        self._publish_robot_model(config.model)
         self.diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, DIAGNOSTICS)
         subscribe(self, JointState, topics.WHEEL_TORQUE_CMD, self._on_command, STREAM)
         subscribe(self, JointState, topics.MEASUREMENT, self._on_measurement, STREAM)
@@ -162,6 +166,22 @@ class EsoNode(Node):
         self.get_logger().info(
             f"ESO poles [{poles}] rad/s, {config.measurement_rate:g} Hz measurements "
             f"({config.measurement_hold}), control {config.control_rate:g} Hz, {config.mode}")
+
+    def _publish_robot_model(self, params) -> None:
+        """Latched ``robot_description`` (the URDF) and ``tf_static`` (its fixed frames)."""
+        self.description_pub = self.create_publisher(String, topics.ROBOT_DESCRIPTION, LATCHED)
+        self.description_pub.publish(String(data=urdf(params)))
+        self.tf_static_pub = self.create_publisher(TFMessage, topics.TF_STATIC, TF_STATIC)
+        stamp = self.get_clock().now().to_msg()
+        static = []
+        for child, xyz, quat in fixed_frames(params):
+            tf = TransformStamped(child_frame_id=child)
+            tf.header.stamp, tf.header.frame_id = stamp, topics.BASE_FRAME
+            t, r = tf.transform.translation, tf.transform.rotation
+            t.x, t.y, t.z = (float(v) for v in xyz)
+            r.x, r.y, r.z, r.w = (float(v) for v in quat)
+            static.append(tf)
+        self.tf_static_pub.publish(TFMessage(transforms=static))
 
     def _declare_read_only(self, config: EsoNodeConfig) -> None:
         descriptor = ParameterDescriptor(read_only=True)

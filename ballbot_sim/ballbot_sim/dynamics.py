@@ -101,6 +101,19 @@ def paper_disturbance_expression(t):
     return casadi.vertcat(s20, s20, 0.45 * s90, 0.45 * s90, 0.55 * s90)
 
 
+def wheel_directions(params: ModelParams) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """(contact direction n_i, drive direction d_i, axle m_i = n_i x d_i) of each omniwheel in
+    the body frame, (3,) each, at zenith ``wheel_zenith_deg`` and azimuths 0, 120, 240 deg."""
+    alpha = math.radians(params.wheel_zenith_deg)
+    out = []
+    for beta in (0.0, 2.0 * math.pi / 3.0, 4.0 * math.pi / 3.0):
+        n_i = np.array([math.sin(alpha) * math.cos(beta), math.sin(alpha) * math.sin(beta),
+                        math.cos(alpha)])
+        d_i = np.array([-math.sin(beta), math.cos(beta), 0.0])
+        out.append((n_i, d_i, np.cross(n_i, d_i)))
+    return out
+
+
 class BallbotModel:
     """Symbolic and numeric ballbot dynamics for one set of :class:`ModelParams`.
 
@@ -133,14 +146,8 @@ class BallbotModel:
         p_a = casadi.vertcat(q[0], q[1], 0) + rot @ casadi.DM([0, 0, p.l])
         p_a_dot = casadi.jtimes(p_a, q, qd)
 
-        alpha = math.radians(p.wheel_zenith_deg)
-        axles = []
-        for beta in (0.0, 2.0 * math.pi / 3.0, 4.0 * math.pi / 3.0):
-            n_i = np.array([math.sin(alpha) * math.cos(beta), math.sin(alpha) * math.sin(beta),
-                            math.cos(alpha)])
-            d_i = np.array([-math.sin(beta), math.cos(beta), 0.0])
-            axles.append(np.cross(n_i, d_i))
-        self.wheel_axles = np.array(axles)  # (3, 3), rows m_i in the body frame
+        # (3, 3), rows m_i in the body frame
+        self.wheel_axles = np.array([m_i for _, _, m_i in wheel_directions(p)])
         w_rel = rot.T @ w_ball - w_body
         psi_dot = p.r_b / p.r_c * (casadi.DM(self.wheel_axles) @ w_rel)
         jac_wheel = casadi.jacobian(psi_dot, qd)  # psi_dot is linear in qd

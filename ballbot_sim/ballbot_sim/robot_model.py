@@ -1,0 +1,49 @@
+"""The ballbot's URDF and its fixed transforms, generated from the model parameters (Table 1).
+
+One source for the geometry: :class:`~ballbot_sim.dynamics.ModelParams` (``config/model.yaml``)
+and the omniwheel layout of :mod:`ballbot_sim.dynamics` (zenith ``alpha``, azimuths 0, 120,
+240 deg, contact direction ``n_i``, axle ``m_i``). Links: ``base_link`` (the body frame at the
+ball centre), ``ball`` (sphere of radius r_b at the origin: it looks the same whatever the tilt),
+``body`` (a cylinder up to the COM height l), ``wheel_1..3`` (cylinders of radius r_c whose
+centres sit at (r_b + r_c) n_i, axes along m_i). Every joint is fixed, so ``/tf_static``
+carries all of them and the body tilts on the ball through ``/tf`` odom -> base_link.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from ballbot_sim.dynamics import ModelParams, wheel_directions
+
+BODY_RADIUS = 0.08  # m, display only (the paper gives no body shape)
+WHEEL_WIDTH = 0.02  # m, display only
+
+
+def fixed_frames(params: ModelParams) -> list[tuple[str, np.ndarray, np.ndarray]]:
+    """(child, translation (3,) [m], quaternion (x, y, z, w)) of each fixed joint from base_link."""
+    frames = [("ball", np.zeros(3), np.array([0.0, 0.0, 0.0, 1.0])),
+              ("body", np.array([0.0, 0.0, params.l / 2]), np.array([0.0, 0.0, 0.0, 1.0]))]
+    for i, (n_i, _, m_i) in enumerate(wheel_directions(params), start=1):
+        # the wheel's z axis along its axle m_i (a URDF cylinder's axis is its z)
+        rot, _ = Rotation.align_vectors([m_i], [[0.0, 0.0, 1.0]])
+        frames.append((f"wheel_{i}", (params.r_b + params.r_c) * n_i, rot.as_quat()))
+    return frames
+
+
+def urdf(params: ModelParams) -> str:
+    """The URDF text (robot name ``ballbot``)."""
+    shapes = {"ball": f'<sphere radius="{params.r_b:g}"/>',
+              "body": f'<cylinder radius="{BODY_RADIUS:g}" length="{params.l:g}"/>'}
+    lines = ['<?xml version="1.0"?>', '<robot name="ballbot">', '  <link name="base_link"/>']
+    for child, xyz, quat in fixed_frames(params):
+        shape = shapes.get(child, f'<cylinder radius="{params.r_c:g}" length="{WHEEL_WIDTH:g}"/>')
+        rpy = Rotation.from_quat(quat).as_euler("xyz")
+        lines += [f'  <link name="{child}"><visual><geometry>{shape}</geometry></visual></link>',
+                  f'  <joint name="{child}_joint" type="fixed"><parent link="base_link"/>'
+                  f'<child link="{child}"/><origin xyz="{" ".join(f"{v:.6g}" for v in xyz)}" '
+                  f'rpy="{" ".join(f"{v:.6g}" for v in rpy)}"/></joint>']
+    lines.append("</robot>")
+    return "\n".join(lines) + "\n"
