@@ -30,6 +30,7 @@ import contextlib
 import hashlib
 import os
 import shutil
+import signal
 import struct
 import subprocess
 import sys
@@ -38,6 +39,8 @@ import time
 from pathlib import Path
 
 import casadi
+
+from ballbot_msgs_py.lifeline import die_with_parent
 
 _STATUS: dict[str, str] = {}
 _BUILDS = [0]  # functions built by this process so far, for the notices outside a batch
@@ -136,8 +139,10 @@ def _compile(compiler: str, flags: tuple[str, ...], source: Path, target: Path, 
     start = time.monotonic()
     _notice(f"compiling {label} ... (first use; cached in {target.parent})")
     try:
+        # die_with_parent: a node killed mid-compile (even by SIGKILL) takes its compiler along
         proc = subprocess.Popen([compiler, *flags, "-shared", "-fPIC", "-o", partial, str(source)],
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                preexec_fn=die_with_parent(signal.SIGKILL))
         while True:
             try:
                 _, err = proc.communicate(timeout=HEARTBEAT_S)

@@ -24,6 +24,8 @@ from ballbot_msgs_py.errors import BallbotError
 from ballbot_msgs_py.params import apply_overrides, load_parameter_files
 
 EXIT_CONFIG = 2
+#: Wall seconds an orphaned node gets to stop cleanly before its process group is SIGKILLed.
+NODE_STOP_GRACE_S = 1.0
 
 
 def _namespace_from_ros_args(ros_args: Sequence[str]) -> str:
@@ -63,7 +65,13 @@ def run_node(node_name: str, description: str, config_cls: type,
     """Parse the CLI, build the node with ``make_node(config, ros_args)`` and spin it.
 
     Returns the process exit code: 0 on a clean stop (SIGINT, SIGTERM), 2 on bad configuration.
+    Started by the orchestrator, the node stops when the orchestrator dies, however it died
+    (:func:`ballbot_msgs_py.lifeline.watch_parent`: SIGTERM, then SIGKILL of its process group,
+    compilers included, one second later).
     """
+    from ballbot_msgs_py.lifeline import watch_parent
+
+    watch_parent(grace=NODE_STOP_GRACE_S)
     try:
         config, ros_args = parse_node_cli(node_name, description, config_cls, argv)
     except BallbotError as exc:

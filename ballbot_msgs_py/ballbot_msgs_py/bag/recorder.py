@@ -37,6 +37,10 @@ from ballbot_msgs_py.errors import BagError
 from ballbot_msgs_py.node_runtime import install_stop_handlers, restore_handlers
 
 
+#: Wall seconds an orphaned recorder gets to finalize its bag before it is SIGKILLed.
+RECORDER_STOP_GRACE_S = 1.5
+
+
 def _stderr(line: str) -> None:
     print(line, file=sys.stderr, flush=True)
 
@@ -266,8 +270,13 @@ def run_recorder(options: RecorderOptions, stop: threading.Event | None = None, 
     from rclpy.parameter import Parameter
     from rclpy.signals import SignalHandlerOptions
 
+    from ballbot_msgs_py.lifeline import watch_parent
+
     stop = stop or threading.Event()
     previous = install_stop_handlers(stop, install_signal_handlers)
+    # Started by the orchestrator: its death (even a SIGKILL) is a clean stop that finalizes the
+    # bag; the process group is SIGKILLed only if finalizing takes longer than the grace.
+    watch_parent(grace=RECORDER_STOP_GRACE_S, on_orphaned=stop.set)
     context = rclpy.Context()
     rclpy.init(args=["bag_recorder"] + list(ros_args or []), context=context,
                signal_handler_options=SignalHandlerOptions.NO)

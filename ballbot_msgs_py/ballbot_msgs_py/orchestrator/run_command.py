@@ -10,7 +10,9 @@ Order of events:
    controller subscribes to its plan. Then start the simulator, which drives sim time.
 5. Watch: the simulator's clean exit (exit code 0 at the end of ``duration``) ends the run. Any
    other child's exit, or the simulator's with a non-zero code, is a failure: the node and its
-   exit code are named. Ctrl-C or SIGTERM stop the run.
+   exit code are named. Ctrl-C, SIGTERM or SIGHUP (the terminal closed) stop the run. Should
+   the orchestrator be killed outright, every child stops on its own within 2 s and the recorder
+   finalizes the bag (:mod:`ballbot_msgs_py.lifeline`).
 6. Stop the nodes, then the recorder (which finalizes the bag), write ``summary.json``.
 
 Exit codes: 0 completed with every node healthy (collision or not), 1 a node died or failed to
@@ -180,8 +182,11 @@ def child_env(options: RunOptions) -> dict[str, str]:
     return env
 
 
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+
 class _Stop:
-    """Set by SIGINT/SIGTERM."""
+    """Set by SIGINT/SIGTERM/SIGHUP."""
 
     def __init__(self):
         self.signum: int | None = None
@@ -190,9 +195,17 @@ class _Stop:
         self.signum = signum
 
 
+def _print(text: str = "", file=None, end: str = "\n") -> None:
+    """print() that survives a closed terminal (SIGHUP: writes fail with EIO) and a closed pipe."""
+    try:
+        print(text, file=file or sys.stdout, end=end, flush=True)
+    except (OSError, ValueError):
+        pass
+
+
 def _say(options: RunOptions, text: str) -> None:
     if not options.quiet:
-        print(text, file=sys.stderr, flush=True)
+        _print(text, file=sys.stderr)
 
 
 def run(options: RunOptions) -> int:
@@ -226,7 +239,7 @@ def run(options: RunOptions) -> int:
     else:
         log_dir = Path(os.environ.get("TMPDIR", "/tmp")) / f"ballbot_run_{os.getpid()}"
     stop = _Stop()
-    old = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    old = {s: signal.signal(s, stop) for s in STOP_SIGNALS}
     try:
         return _run(scenario, scenario_path, duration, options, env, out_dir, log_dir, stop)
     finally:
@@ -325,18 +338,25 @@ def _run(scenario, scenario_path, duration, options, env, out_dir, log_dir, stop
     if out_dir is not None:
         out_dir.mkdir(parents=True, exist_ok=True)
         (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    if options.progress is not False and sys.stderr.isatty():
-        print(file=sys.stderr)
+    if options.progress is not False and _isatty(sys.stderr):
+        _print(file=sys.stderr)
     if not options.quiet:
-        print(format_table(summary))
+        _print(format_table(summary))
     if failure:
-        print(f"orchestrate.py run: error: {failure}", file=sys.stderr)
+        _print(f"orchestrate.py run: error: {failure}", file=sys.stderr)
         return EXIT_NODE_FAILED
     if interrupted:
-        print("orchestrate.py run: interrupted; nodes stopped"
-              + (", bag finalized" if options.bag else ""), file=sys.stderr)
+        _print(f"orchestrate.py run: interrupted ({signal.Signals(stop.signum).name}); nodes "
+               "stopped" + (", bag finalized" if options.bag else ""), file=sys.stderr)
         return EXIT_INTERRUPTED
     return EXIT_OK
+
+
+def _isatty(stream) -> bool:
+    try:
+        return stream.isatty()
+    except (OSError, ValueError):
+        return False
 
 
 def _death(child) -> str:
@@ -384,7 +404,7 @@ def _wait_ready(monitor, scenario, sup, stop) -> str | None:
 
 def _watch(monitor, sup, sim, stop, options, wall0) -> str | None:
     """Until the simulator ends: progress line, failure detection."""
-    show = options.progress if options.progress is not None else sys.stderr.isatty()
+    show = options.progress if options.progress is not None else _isatty(sys.stderr)
     last_print = 0.0
     while stop.signum is None:
         for child in sup.children:
@@ -398,8 +418,8 @@ def _watch(monitor, sup, sim, stop, options, wall0) -> str | None:
         if show and now - last_print > 0.25:
             t_sim = monitor.sim_time()
             wall = now - (monitor.first_truth_wall or now)
-            print(f"\r  sim {t_sim:7.2f} s   wall {wall:7.2f} s   RTF "
-                  f"{t_sim / wall if wall > 0 else 0:5.2f}", end="", file=sys.stderr, flush=True)
+            _print(f"\r  sim {t_sim:7.2f} s   wall {wall:7.2f} s   RTF "
+                   f"{t_sim / wall if wall > 0 else 0:5.2f}", end="", file=sys.stderr)
             last_print = now
         time.sleep(0.02)
     return None

@@ -6,6 +6,11 @@ and a terminal Ctrl-C reaches only the orchestrator, which then stops the childr
 
 Stopping escalates per process group: SIGINT (the nodes' clean shutdown), then SIGTERM, then
 SIGKILL, and finally SIGKILL to the group again so no grandchild survives.
+
+Should the supervisor itself die (SIGKILL, the OOM killer), every child gets SIGTERM from the
+kernel (parent-death signal, :mod:`ballbot_msgs_py.lifeline`) and, through ``BALLBOT_PARENT_PID``,
+knows to SIGKILL its own process group if that does not stop it within a second. Start children
+from the thread that lives longest (the main thread): the death signal follows the forking thread.
 """
 
 from __future__ import annotations
@@ -17,6 +22,8 @@ import subprocess
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+
+from ballbot_msgs_py import lifeline
 
 
 def describe_exit(returncode: int | None) -> str:
@@ -90,17 +97,19 @@ class Supervisor:
         self.children: list[Child] = []
 
     def start(self, name: str, argv: Sequence[str], env: Mapping[str, str] | None = None,
-              nice: int = 0) -> Child:
+              nice: int = 0, pass_fds: Sequence[int] = ()) -> Child:
         """Start ``argv`` as its own process group; return the :class:`Child`.
 
         ``nice`` > 0 lowers its CPU priority (``nice -n``), for work that must not delay the
-        control chain on a small machine (the recorder).
+        control chain on a small machine (the recorder). ``pass_fds`` stay open in the child
+        (a domain lock, held until the last child is gone).
         """
         if nice:
             argv = ["nice", "-n", str(int(nice)), *argv]
         full_env = dict(self.env)
         if env:
             full_env.update(env)
+        full_env[lifeline.PARENT_PID_ENV] = str(os.getpid())
         log_path = None
         if self.log_dir is not None:
             log_path = self.log_dir / (name.strip("/").replace("/", "__") + ".log")
@@ -110,7 +119,9 @@ class Supervisor:
         try:
             popen = subprocess.Popen(list(argv), cwd=self.cwd, env=full_env, stdout=out,
                                      stderr=subprocess.STDOUT if out is not None else None,
-                                     stdin=subprocess.DEVNULL, start_new_session=True)
+                                     stdin=subprocess.DEVNULL, start_new_session=True,
+                                     preexec_fn=lifeline.die_with_parent(signal.SIGTERM),
+                                     pass_fds=tuple(pass_fds))
         finally:
             if out is not None:
                 out.close()
