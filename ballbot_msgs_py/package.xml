@@ -17,13 +17,15 @@
   <exec_depend>visualization_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>tf2_msgs</exec_depend>
 
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <!-- pip dependencies (no rosdep key; requirements.txt pins them, README 'Dependencies'):
        casadi (codegen_cache), mcap and mcap-ros2-support (bag writing and reading; mcap pulls in
-       lz4 and zstandard for compressed chunks) -->
+       lz4 and zstandard for compressed chunks); dask and distributed (optional, only for
+       a Dask scheduler for ballbot campaign) -->
 
   <test_depend>python3-pytest</test_depend>
 

@@ -13,10 +13,12 @@
   <exec_depend>nav_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>tf2_msgs</exec_depend>
 
   <exec_depend>ballbot_msgs_py</exec_depend>
 
   <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-scipy</exec_depend>
   <!-- pip dependencies (no rosdep key; requirements.txt pins them, README 'Dependencies'):
        casadi (the Lagrangian model and its compiled RK4) -->
 

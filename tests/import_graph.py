@@ -14,7 +14,8 @@ Layers, bottom up (a module may import its own layer and those below, never abov
    rclpy or a ROS message package
 2. nodes -- everything else in ``ballbot_sim``, ``ballbot_control``, ``ballbot_obstacles``
    (``*_node``, ``reference.inputs``, ``fast_markers``: the rclpy-facing code)
-3. tools -- ``ballbot_msgs_py.bag``, ``.orchestrator``, ``.analysis``
+3. tools -- ``ballbot_msgs_py.bag``, ``.orchestrator``, ``.analysis``, ``.campaign`` (every
+   subpackage of ``ballbot_msgs_py``: the contract is its top-level modules only)
 """
 
 from __future__ import annotations
@@ -41,7 +42,8 @@ CORE_PREFIXES = (
 )
 #: Package ``__init__`` modules run before any core below them is imported, so they are cores.
 CORE_PACKAGES = ("ballbot_sim", "ballbot_control", "ballbot_obstacles", "ballbot_control.reference")
-TOOL_PREFIXES = ("ballbot_msgs_py.bag", "ballbot_msgs_py.orchestrator", "ballbot_msgs_py.analysis")
+TOOL_PREFIXES = ("ballbot_msgs_py.bag", "ballbot_msgs_py.orchestrator", "ballbot_msgs_py.analysis",
+                 "ballbot_msgs_py.campaign")
 
 
 def _under(name: str, prefix: str) -> bool:

@@ -45,6 +45,15 @@ def test_every_layer_is_populated(repo):
     assert ig.layer_of("ballbot_msgs_py.bag.reader") == ig.TOOL
 
 
+def test_every_subpackage_of_the_contract_package_is_a_tool(repo):
+    # the contract is ballbot_msgs_py's top-level modules; a new subpackage must be placed
+    _, _, files = repo
+    subpackages = {m for m, path in files.items()
+                   if path.name == "__init__.py" and m.count(".") == 1 and m.startswith("ballbot_msgs_py.")}
+    assert subpackages >= {"ballbot_msgs_py.bag", "ballbot_msgs_py.orchestrator", "ballbot_msgs_py.analysis"}
+    assert subpackages == set(ig.TOOL_PREFIXES), subpackages ^ set(ig.TOOL_PREFIXES)
+
+
 def test_no_module_imports_a_higher_layer_and_cores_import_no_ros(repo):
     edges, external, _ = repo
     problems = ig.layer_violations(edges, external, ig.ros_packages())

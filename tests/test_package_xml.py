@@ -26,7 +26,10 @@ ROSDEP_KEYS = {
     "matplotlib": "python3-matplotlib",
 }
 #: Python import name -> pip distribution (no rosdep key exists). lz4 and zstandard are mcap's.
+#: dask/distributed serve ``ballbot campaign --scheduler`` only.
 PIP_ONLY = {
+    "dask": "dask",
+    "distributed": "distributed",
     "casadi": "casadi",
     "mcap": "mcap",
     "mcap_ros2": "mcap-ros2-support",
