@@ -31,6 +31,9 @@ def isolate_environment(domain_id: int | None = None) -> int:
     """Set this process's ROS environment to an isolated domain; return the domain id."""
     domain = choose_domain_id() if domain_id is None else domain_id
     os.environ["ROS_DOMAIN_ID"] = str(domain)
+    # `ballbot run` without --domain-id picks a free domain of its own; in a test session it
+    # uses the session's (the tests look at the run's processes and topics there)
+    os.environ["BALLBOT_DOMAIN_ID"] = str(domain)
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     os.environ.pop("ROS_LOCALHOST_ONLY", None)
     return domain

@@ -31,7 +31,9 @@ def run_parser(prog: str = "run") -> argparse.ArgumentParser:
     p.add_argument("--params", metavar="FILE",
                    help="parameter overrides in 'node_name: ros__parameters:' form")
     p.add_argument("--domain-id", type=int, metavar="N",
-                   help="ROS_DOMAIN_ID of the run (default: the environment's)")
+                   help="ROS_DOMAIN_ID of the run (default: a free one, held for the run: "
+                        "not used by another ballbot run nor by any DDS participant on this "
+                        "host, from 1..101 or $BALLBOT_DOMAIN_RANGE=A-B)")
     p.add_argument("--duration", type=float, metavar="S",
                    help="sim time to run [s] (default: the scenario's duration)")
     p.add_argument("--discovery-range", default="LOCALHOST",

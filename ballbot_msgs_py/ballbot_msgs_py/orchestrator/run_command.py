@@ -33,6 +33,7 @@ from pathlib import Path
 from ballbot_msgs_py import topics
 from ballbot_msgs_py.errors import BallbotError, ConfigError
 from ballbot_msgs_py.params import read_yaml_file
+from ballbot_msgs_py.orchestrator.domains import MAX_DOMAIN_ID, acquire_domain
 from ballbot_msgs_py.orchestrator.supervisor import Supervisor, describe_exit
 
 from ballbot_msgs_py.resources import config_dir, package_roots
@@ -170,6 +171,23 @@ def recorder_argv(bag_dir: str) -> list[str]:
             "--poll-interval", "0.1"]
 
 
+#: The domain of runs without --domain-id (the test suite sets it to the session's domain);
+#: unset, each run gets a free one (ballbot_msgs_py.orchestrator.domains).
+DOMAIN_ENV = "BALLBOT_DOMAIN_ID"
+
+
+def default_domain(explicit: int | None) -> int | None:
+    """``--domain-id``, else $BALLBOT_DOMAIN_ID, else None (choose a free domain)."""
+    if explicit is not None:
+        return explicit
+    text = os.environ.get(DOMAIN_ENV, "").strip()
+    if not text:
+        return None
+    if not text.isdigit():
+        raise ConfigError(f"{DOMAIN_ENV}={text!r}: expected a domain id")
+    return int(text)
+
+
 def child_env(options: RunOptions) -> dict[str, str]:
     """Environment of every child (and of the orchestrator's own node)."""
     env = dict(os.environ)
@@ -217,15 +235,26 @@ def run(options: RunOptions) -> int:
             check_params_file(options.params)
         if options.duration is not None and not options.duration > 0:
             raise ConfigError(f"--duration: must be > 0 s, got {options.duration}")
-        if options.domain_id is not None and not 0 <= options.domain_id <= 232:
-            raise ConfigError(f"--domain-id: must be in 0..232, got {options.domain_id}")
+        if options.domain_id is not None and not 0 <= options.domain_id <= MAX_DOMAIN_ID:
+            raise ConfigError(f"--domain-id: must be in 0..{MAX_DOMAIN_ID}, "
+                              f"got {options.domain_id}")
         if options.discovery_range not in DISCOVERY_RANGES:
             raise ConfigError(f"--discovery-range: must be one of {', '.join(DISCOVERY_RANGES)}")
         if options.bag and Path(options.bag).exists() and any(Path(options.bag).iterdir()):
             raise ConfigError(f"--bag: {options.bag} exists and is not empty")
+        # last: the domain stays taken until the run (and its last child) is gone
+        lease = acquire_domain(default_domain(options.domain_id))
     except BallbotError as exc:
         print(f"orchestrate.py run: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
+    try:
+        return _run_in_domain(dataclasses.replace(options, domain_id=lease.domain_id), scenario,
+                              lease.fd)
+    finally:
+        lease.release()
+
+
+def _run_in_domain(options: RunOptions, scenario, lease_fd: int) -> int:
     scenario_path = str(Path(options.scenario_path).resolve())
     duration = options.duration if options.duration is not None else scenario.duration
     env = child_env(options)
@@ -241,13 +270,15 @@ def run(options: RunOptions) -> int:
     stop = _Stop()
     old = {s: signal.signal(s, stop) for s in STOP_SIGNALS}
     try:
-        return _run(scenario, scenario_path, duration, options, env, out_dir, log_dir, stop)
+        return _run(scenario, scenario_path, duration, options, env, out_dir, log_dir, stop,
+                    lease_fd)
     finally:
         for s, handler in old.items():
             signal.signal(s, handler)
 
 
-def _run(scenario, scenario_path, duration, options, env, out_dir, log_dir, stop) -> int:
+def _run(scenario, scenario_path, duration, options, env, out_dir, log_dir, stop,
+         lease_fd) -> int:
     import rclpy
     from rclpy.signals import SignalHandlerOptions
 
@@ -271,7 +302,7 @@ def _run(scenario, scenario_path, duration, options, env, out_dir, log_dir, stop
 
     spinner = threading.Thread(target=spin, daemon=True)
     spinner.start()
-    sup = Supervisor(log_dir, env=env, cwd=Path.cwd())
+    sup = Supervisor(log_dir, env=env, cwd=Path.cwd(), pass_fds=(lease_fd,))
     recorder = None
     nodes = []
     failure: str | None = None
@@ -310,7 +341,8 @@ def _run(scenario, scenario_path, duration, options, env, out_dir, log_dir, stop
             t_sim_start = time.monotonic()
             _say(options, f"run {scenario.name}: {len(sup.children)} processes, "
                           f"{duration:g} s of sim time, "
-                          f"{'real time' if options.realtime else 'lockstep'}; logs in {log_dir}")
+                          f"{'real time' if options.realtime else 'lockstep'}, ROS domain "
+                          f"{options.domain_id}; logs in {log_dir}")
             failure = _watch(monitor, sup, sim, stop, options, t_sim_start)
         interrupted = stop.signum is not None and failure is None
         time.sleep(0.3)                     # let the last ground truth arrive
@@ -331,6 +363,7 @@ def _run(scenario, scenario_path, duration, options, env, out_dir, log_dir, stop
     summary["total_wall_time_s"] = time.monotonic() - wall0
     summary["status"] = "failed" if failure else ("interrupted" if interrupted else "completed")
     summary["mode"] = "realtime" if options.realtime else "lockstep"
+    summary["ros_domain_id"] = options.domain_id
     summary["cbf"] = not options.no_cbf
     summary["disturbance_compensation"] = not options.no_disturbance_compensation
     if failure:

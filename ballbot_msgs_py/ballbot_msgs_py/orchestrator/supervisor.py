@@ -85,24 +85,27 @@ class Supervisor:
         Environment of every child (default: ours).
     cwd : path, optional
         Working directory of every child.
+    pass_fds : sequence of int
+        Descriptors every child keeps open (the run's domain lock: held until the last child is
+        gone, however the supervisor died).
     """
 
     def __init__(self, log_dir: str | Path | None = None, env: Mapping[str, str] | None = None,
-                 cwd: str | Path | None = None):
+                 cwd: str | Path | None = None, pass_fds: Sequence[int] = ()):
         self.log_dir = Path(log_dir) if log_dir is not None else None
         if self.log_dir is not None:
             self.log_dir.mkdir(parents=True, exist_ok=True)
         self.env = dict(os.environ if env is None else env)
         self.cwd = cwd
+        self.pass_fds = tuple(pass_fds)
         self.children: list[Child] = []
 
     def start(self, name: str, argv: Sequence[str], env: Mapping[str, str] | None = None,
-              nice: int = 0, pass_fds: Sequence[int] = ()) -> Child:
+              nice: int = 0) -> Child:
         """Start ``argv`` as its own process group; return the :class:`Child`.
 
         ``nice`` > 0 lowers its CPU priority (``nice -n``), for work that must not delay the
-        control chain on a small machine (the recorder). ``pass_fds`` stay open in the child
-        (a domain lock, held until the last child is gone).
+        control chain on a small machine (the recorder).
         """
         if nice:
             argv = ["nice", "-n", str(int(nice)), *argv]
@@ -121,7 +124,7 @@ class Supervisor:
                                      stderr=subprocess.STDOUT if out is not None else None,
                                      stdin=subprocess.DEVNULL, start_new_session=True,
                                      preexec_fn=lifeline.die_with_parent(signal.SIGTERM),
-                                     pass_fds=tuple(pass_fds))
+                                     pass_fds=self.pass_fds)
         finally:
             if out is not None:
                 out.close()
