@@ -98,32 +98,52 @@ def test_local_pool_and_dask_cluster_give_the_same_rows(tmp_path):
     assert _wait_gone(str(tmp_path)) == []
 
 
-def test_killed_campaign_leaves_nothing_running_and_resumes(tmp_path):
-    out = tmp_path / "campaign"
-    first = subprocess.Popen([*ORCH, "campaign", str(SMOKE), "--out", str(out), "--runs", "1",
-                              "--jobs", "1", *DOMAINS], cwd=REPO, stdout=subprocess.DEVNULL,
-                             stderr=subprocess.PIPE, text=True, start_new_session=True)
+def _start(out: Path) -> subprocess.Popen:
+    return subprocess.Popen([*ORCH, "campaign", str(SMOKE), "--out", str(out), "--runs", "1",
+                             "--jobs", "1", *DOMAINS], cwd=REPO, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+
+
+def _stop_after(proc: subprocess.Popen, result: Path, sig: int) -> str:
+    """Wait for ``result`` to appear, then 3 s more (the next run is starting), then ``sig``."""
     try:
         deadline = time.monotonic() + 300.0
-        done = out / "runs" / "crossing_000_v0" / "result.json"
-        while not done.exists() and time.monotonic() < deadline and first.poll() is None:
+        while not result.exists() and time.monotonic() < deadline and proc.poll() is None:
             time.sleep(0.2)
-        assert done.exists(), first.stderr.read() if first.poll() is not None else "no result"
-        time.sleep(3.0)                   # the next run is starting its nodes
-        first.send_signal(signal.SIGKILL)
-        first.wait(timeout=10)
+        assert result.exists(), proc.stderr.read() if proc.poll() is not None else "no result"
+        time.sleep(3.0)
+        proc.send_signal(sig)
+        proc.wait(timeout=60)
+        return proc.stderr.read()
     finally:
-        if first.poll() is None:
-            first.kill()
-    # the run in flight stops its nodes (PR_SET_PDEATHSIG -> SIGTERM -> clean stop)
-    assert _wait_gone(str(out)) == []
-    kept = done.stat().st_mtime_ns
+        if proc.poll() is None:
+            proc.kill()
+
+
+def test_interrupted_campaign_leaves_nothing_running_and_resumes(tmp_path):
+    out = tmp_path / "campaign"
+    runs = out / "runs"
+    # Ctrl-C: the run in flight stops its nodes, the finished run is kept, exit 130
+    first = _start(out)
+    stderr = _stop_after(first, runs / "crossing_000_v0" / "result.json", signal.SIGINT)
+    assert first.returncode == 130, stderr
+    assert "interrupted" in stderr and "resume" in stderr
+    assert _processes_mentioning(str(out)) == []
+    kept = (runs / "crossing_000_v0" / "result.json").stat().st_mtime_ns
     assert [r["run_id"] for r in _rows(out)] == ["crossing_000_v0"]
+    # SIGKILL: nothing can clean up in the campaign itself; the run in flight gets SIGTERM
+    # from PR_SET_PDEATHSIG and stops its nodes
+    second = _start(out)
+    _stop_after(second, runs / "tilted_start_000_v0" / "result.json", signal.SIGKILL)
+    assert _wait_gone(str(out)) == []
+    finished = len(_rows(out))
+    assert finished >= 2
 
     again = _campaign(out, "--runs", "1", "--jobs", "1")
     assert again.returncode == 0, again.stderr
-    assert "3 runs (1 already finished, 2 to run)" in again.stderr
-    assert done.stat().st_mtime_ns == kept                # the finished run was not redone
+    assert f"3 runs ({finished} already finished, {3 - finished} to run)" in again.stderr
+    # the finished run was not redone
+    assert (runs / "crossing_000_v0" / "result.json").stat().st_mtime_ns == kept
     rows = _rows(out)
     assert [r["run_id"] for r in rows] == ["crossing_000_v0", "tilted_start_000_v0",
                                            "broken_000_v0"]

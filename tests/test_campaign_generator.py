@@ -55,6 +55,7 @@ def test_every_class_is_feasible_over_many_seeds(kind):
                                       * math.cos(scenario["initial_state"][3])))
         assert tilt <= 8.0 + 1e-9
         assert 4.0 <= scenario["duration"] <= 13.0
+        assert round(scenario["duration"] * 1e9) % 20_000_000 == 0   # whole control periods
 
 
 def test_same_seed_same_scenarios_other_seed_others():

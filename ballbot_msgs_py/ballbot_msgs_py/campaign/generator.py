@@ -308,7 +308,8 @@ def generate(spec: CampaignSpec, cls: ClassSpec, index: int) -> Generated:
     settle = cls.range_of("settle_time", (settle, settle))[0]
     speed = round(speed, DIGITS)
     length = round(speed * move, DIGITS)
-    duration = round(move + settle, 2)
+    # whole tenths of a second: a whole number of every sim period (the sim refuses others)
+    duration = round(math.ceil((move + settle) * 10.0 - 1e-9) / 10.0, 1)
     ctx = _Context(rng, cls, spec, length, speed, duration)
     for _ in range(MAX_ATTEMPTS // 10):
         scenario, blocked = _draw(ctx, index)
