@@ -43,6 +43,7 @@ from ballbot_msgs_py.conversions import (MessageError, diagnostic_array, diagnos
                                          odometry_transform, pose_covariance_from_q,
                                          state_msg)
 from ballbot_msgs_py.node_runtime import run_node
+from ballbot_msgs_py.stamps import NS_PER_S
 from ballbot_msgs_py.qos import DIAGNOSTICS, LATCHED, STREAM, TF, TF_STATIC, subscribe
 from ballbot_sim.robot_model import fixed_frames, urdf
 from geometry_msgs.msg import TransformStamped
@@ -56,7 +57,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 NODE_NAME = "eso_node"
-NS = 1_000_000_000
+NS = NS_PER_S
 #: A measurement more than this ahead of the newest one is refused (sim time advances in steps of
 #: one measurement period; a stamp far ahead would make every later real measurement "old").
 MAX_MEASUREMENT_JUMP_NS = NS

@@ -51,10 +51,11 @@ from ballbot_msgs_py.conversions import (MessageError, diagnostic_array, diagnos
                                          parse_state, path_msg, torque_cmd_msg)
 from ballbot_msgs_py.node_runtime import run_node
 from ballbot_msgs_py.qos import DIAGNOSTICS, STREAM, subscribe
+from ballbot_msgs_py.stamps import NS_PER_S, to_ns
 from ballbot_sim.dynamics import BallbotModel, ModelParams
 
 NODE_NAME = "nmpc_node"
-NS = 1_000_000_000
+NS = NS_PER_S
 MODES = ("lockstep", "realtime")
 
 
@@ -203,7 +204,7 @@ class NmpcNode(Node):
         stamps = {ob.stamp_ns for ob in decoded.obstacles}
         stamp = stamps.pop() if len(stamps) == 1 else None
         if stamp is None:   # empty (or mixed) set: the markers' header stamp, if any
-            stamp = (msg.markers[0].header.stamp.sec * NS + msg.markers[0].header.stamp.nanosec
+            stamp = (to_ns(msg.markers[0].header.stamp)
                      if msg.markers else self.latest_obstacles[0])
         if self._too_far_ahead(stamp):
             self.counts["future_obstacles"] += 1

@@ -32,33 +32,19 @@ from geometry_msgs.msg import PoseStamped, TransformStamped
 from nav_msgs.msg import Odometry, Path
 from sensor_msgs.msg import JointState
 
+from ballbot_msgs_py.errors import MessageError
+from ballbot_msgs_py.stamps import split_ns, stamp_to_ns
 from ballbot_msgs_py.topics import BASE_FRAME, COORDINATE_NAMES, ODOM_FRAME, WHEEL_NAMES
-
-NS_PER_S = 1_000_000_000
-_MAX_STAMP_NS = (2**31 - 1) * NS_PER_S  # builtin_interfaces/Time.sec is int32
-
-
-class MessageError(ValueError):
-    """A message is malformed: wrong names, wrong sizes, non-finite values or a bad stamp."""
 
 
 # ---- time -------------------------------------------------------------------------------------
 def ns_to_stamp(ns: int) -> Time:
-    """Integer nanoseconds (>= 0) -> builtin_interfaces/Time."""
-    ns = int(ns)
-    if not 0 <= ns <= _MAX_STAMP_NS:
-        raise MessageError(f"stamp {ns} ns out of range")
-    sec, nanosec = divmod(ns, NS_PER_S)
+    """Integer nanoseconds (>= 0) -> builtin_interfaces/Time (:func:`~ballbot_msgs_py.stamps.split_ns`).
+
+    The inverse is :func:`ballbot_msgs_py.stamps.stamp_to_ns` (importable from here too).
+    """
+    sec, nanosec = split_ns(ns)
     return Time(sec=sec, nanosec=nanosec)
-
-
-def stamp_to_ns(stamp: Time) -> int:
-    """builtin_interfaces/Time -> integer nanoseconds; negative times are refused."""
-    if stamp.sec < 0:
-        raise MessageError(f"negative stamp {stamp.sec} s")
-    if stamp.nanosec >= NS_PER_S:
-        raise MessageError(f"stamp nanosec {stamp.nanosec} >= 1e9")
-    return stamp.sec * NS_PER_S + stamp.nanosec
 
 
 # ---- arrays -------------------------------------------------------------------------------------

@@ -11,6 +11,14 @@ class ConfigError(BallbotError, ValueError):
     """A configuration value, key or file is invalid. The message names the offending field."""
 
 
+class MessageError(ValueError):
+    """A message is malformed: wrong names, wrong sizes, non-finite values or a bad stamp.
+
+    Not a :class:`BallbotError`: nodes drop such a message (with a rate-limited warning) and
+    keep running.
+    """
+
+
 class BagError(BallbotError):
     """A bag cannot be read or written."""
 

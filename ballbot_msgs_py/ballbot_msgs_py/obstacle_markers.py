@@ -41,6 +41,8 @@ from geometry_msgs.msg import Point
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
+from ballbot_msgs_py.stamps import split_ns, to_ns
+
 NS_OBSTACLES = "obstacles"
 NS_VELOCITIES = "obstacle_velocities"
 NS_PREDICTIONS = "obstacle_predictions"
@@ -150,7 +152,7 @@ def encode(obstacles: Sequence[ObstacleEstimate], stamp_ns: int, frame_id: str =
         Ids of obstacles that disappeared: one DELETE marker per namespace each.
     """
     stamp_ns = int(stamp_ns)
-    sec, nanosec = divmod(stamp_ns, 1_000_000_000)
+    sec, nanosec = split_ns(stamp_ns)
     taus = np.linspace(0.0, float(horizon), max(int(prediction_points), 2))
     markers: list[Marker] = []
     append = markers.append
@@ -198,7 +200,7 @@ def _finite(*values: float) -> bool:
 
 
 def _stamp_ns(marker: Marker) -> int:
-    return marker.header.stamp.sec * 1_000_000_000 + marker.header.stamp.nanosec
+    return to_ns(marker.header.stamp)
 
 
 def decode(msg: MarkerArray, frame_id: str | None = None,

@@ -20,6 +20,7 @@ from rclpy.serialization import deserialize_message, serialize_message
 from visualization_msgs.msg import MarkerArray
 
 from ballbot_msgs_py import obstacle_markers as om
+from ballbot_msgs_py.stamps import split_ns
 
 _SEC = 0x5EC0DE01
 _NSEC = 987_654_321
@@ -131,7 +132,7 @@ class TemplateEncoder:
         for j in range(4):
             f32[tpl.color_slots + j] = colors[:, j]
         u32 = tpl.buf[:len(tpl.buf) - 8].view(np.uint32)
-        sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
+        sec, nsec = split_ns(stamp_ns)
         u32[tpl.stamp_slots] = sec
         u32[tpl.stamp_slots + 1] = nsec
         return tpl.buf[:tpl.size].tobytes()

@@ -28,6 +28,7 @@ from ballbot_msgs_py import qos, topics
 from ballbot_msgs_py.config import require, to_flat_dict
 from ballbot_msgs_py.errors import ConfigError
 from ballbot_msgs_py.node_runtime import run_node
+from ballbot_msgs_py.stamps import set_stamp, to_ns
 from ballbot_obstacles.fast_markers import TemplateEncoder
 from ballbot_obstacles.prediction import EstimatorConfig
 from ballbot_msgs_py.scenario import Scenario, load_scenario
@@ -110,10 +111,6 @@ class ObstaclesNodeConfig:
 
 
 
-def _stamp_ns(stamp) -> int:
-    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
-
-
 class ObstaclesNode(Node):
     """The ROS side: /clock and odometry in, MarkerArray and diagnostics out."""
 
@@ -174,7 +171,7 @@ class ObstaclesNode(Node):
         vel = (tw.x, tw.y, tw.z)
         if self.config.tracked_twist_in_child_frame:
             vel = rotate_by_quaternion((q.x, q.y, q.z, q.w), vel)
-        stamp = _stamp_ns(msg.header.stamp)
+        stamp = to_ns(msg.header.stamp)
         topic = self.config.tracked_odometry_topics[index]
         if frame not in ("", self.config.frame_id):
             reason = f"frame {frame!r} is not {self.config.frame_id!r}"
@@ -187,7 +184,7 @@ class ObstaclesNode(Node):
                                   throttle_duration_sec=1.0)
 
     def _on_clock(self, msg: Clock) -> None:
-        t_ns = _stamp_ns(msg.clock)
+        t_ns = to_ns(msg.clock)
         previous = self._last_clock_ns
         self._last_clock_ns = t_ns
         if previous is not None and t_ns < previous:
@@ -240,7 +237,7 @@ class ObstaclesNode(Node):
                   "templates_built": self.encoder.templates_built}
         status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
         diag = DiagnosticArray()
-        diag.header.stamp.sec, diag.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
+        set_stamp(diag.header.stamp, stamp_ns)
         diag.status = [status]
         self.diag_pub.publish(diag)
 

@@ -35,9 +35,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ballbot_msgs_py.config import require
+from ballbot_msgs_py.stamps import NS_PER_S
 from ballbot_sim.dynamics import BallbotModel, ModelParams
 
-NS_PER_S = 1_000_000_000
 MODES = ("lockstep", "realtime")
 DISTURBANCES = ("paper", "none")
 _NAMESPACE_RE = re.compile(r"^/?([A-Za-z][A-Za-z0-9_]*)(/[A-Za-z][A-Za-z0-9_]*)*$")

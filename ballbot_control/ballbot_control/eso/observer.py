@@ -69,9 +69,8 @@ import scipy.linalg
 
 from ballbot_control.errors import InputError
 from ballbot_msgs_py.config import require
+from ballbot_sim.dynamics import N_Q, N_U
 
-N_Q = 5
-N_U = 3
 HOLDS = ("foh", "zoh")
 
 

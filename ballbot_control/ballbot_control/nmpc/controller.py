@@ -43,10 +43,8 @@ from ballbot_control.nmpc import cbf
 from ballbot_control.nmpc.fallback import Fallback, discrete_linearization, dlqr
 from ballbot_control.nmpc.solvers import SOLVERS, OcpProblem, make_solver
 from ballbot_msgs_py.config import require
+from ballbot_sim.dynamics import N_Q, N_U, N_X
 
-N_X = 10
-N_U = 3
-N_Q = 5
 QP_SOLVERS = ("osqp", "qpoases", "hpipm", "qrqp", "daqp", "piqp", "proxqp")
 
 

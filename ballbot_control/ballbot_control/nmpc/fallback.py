@@ -18,8 +18,7 @@ import casadi
 import numpy as np
 import scipy.linalg
 
-N_X = 10
-N_U = 3
+from ballbot_sim.dynamics import N_U, N_X
 
 
 def discrete_linearization(model, dt: float) -> tuple[np.ndarray, np.ndarray]:

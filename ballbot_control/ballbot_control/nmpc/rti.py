@@ -27,10 +27,7 @@ import numpy as np
 
 from ballbot_control.nmpc import cbf
 from ballbot_msgs_py.codegen_cache import compiled
-
-N_X = 10
-N_U = 3
-N_Q = 5
+from ballbot_sim.dynamics import N_Q, N_U, N_X
 
 
 def stage_sensitivity(model, dt: float, n_slots: int, gamma: float) -> casadi.Function:

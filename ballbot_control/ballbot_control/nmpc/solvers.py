@@ -44,10 +44,7 @@ import casadi
 import numpy as np
 
 from ballbot_control.nmpc import cbf
-
-N_X = 10
-N_U = 3
-N_Q = 5
+from ballbot_sim.dynamics import N_Q, N_U, N_X
 
 
 class OcpProblem:

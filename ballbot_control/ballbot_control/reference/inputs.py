@@ -37,9 +37,9 @@ from nav_msgs.msg import Path
 from ballbot_control.reference.sources import ReferenceManager, ReferenceSourcesConfig
 from ballbot_msgs_py import topics
 from ballbot_msgs_py.config import require
+from ballbot_msgs_py.errors import MessageError
 from ballbot_msgs_py.qos import RELIABLE_INPUT, STREAM_INPUT, subscribe
-
-NS_PER_S = 1_000_000_000
+from ballbot_msgs_py.stamps import stamp_to_ns
 TWIST_STAMPED = "ballbot/cmd_vel_stamped"
 
 
@@ -80,9 +80,10 @@ class MalformedReference(ValueError):
 
 
 def _ns(stamp) -> int:
-    if stamp.sec < 0 or not 0 <= stamp.nanosec < NS_PER_S:
-        raise MalformedReference(f"invalid stamp {stamp.sec} s {stamp.nanosec} ns")
-    return int(stamp.sec) * NS_PER_S + int(stamp.nanosec)
+    try:
+        return stamp_to_ns(stamp)
+    except MessageError as exc:
+        raise MalformedReference(f"invalid stamp: {exc}") from None
 
 
 def _pose_values(pose) -> tuple[float, ...]:

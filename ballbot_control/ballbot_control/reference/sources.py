@@ -40,9 +40,9 @@ import numpy as np
 
 from ballbot_control.reference.trajectory import HoldPosition, TimedPath
 from ballbot_msgs_py.config import require
+from ballbot_msgs_py.stamps import NS_PER_S
+from ballbot_sim.dynamics import N_X
 
-NS_PER_S = 1_000_000_000
-N_X = 10
 WORLD_FRAMES = ("odom", "map")
 BODY_FRAMES = ("", "base_link")
 

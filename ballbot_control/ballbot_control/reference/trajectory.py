@@ -15,7 +15,7 @@ from typing import Protocol
 
 import numpy as np
 
-N_X = 10
+from ballbot_sim.dynamics import N_X
 
 
 class ReferenceSource(Protocol):

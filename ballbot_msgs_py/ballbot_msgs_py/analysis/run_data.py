@@ -15,12 +15,9 @@ import yaml
 
 from ballbot_msgs_py import topics
 from ballbot_msgs_py.errors import BagError, BallbotError
+from ballbot_msgs_py.stamps import to_ns
 
 SCENARIO_TOPIC = "/ballbot/scenario"
-
-
-def _ns(stamp) -> int:
-    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
 
 
 def mcap_files(path: str | Path) -> list[Path]:
@@ -153,7 +150,7 @@ def read_run(path: str | Path) -> RunData:
                         data.scenario_text = msg.data
                         continue
                     if topic == topics.DIAGNOSTICS:
-                        stamp = _ns(msg.header.stamp)
+                        stamp = to_ns(msg.header.stamp)
                         for st in msg.status:
                             data.diagnostics.append(
                                 (stamp, st.name, {kv.key: kv.value for kv in st.values}))
@@ -162,20 +159,20 @@ def read_run(path: str | Path) -> RunData:
                         ns = _split(topic, suffix)
                         if ns is not None:
                             table.setdefault(ns, []).append(
-                                (_ns(msg.header.stamp), tuple(msg.position),
+                                (to_ns(msg.header.stamp), tuple(msg.position),
                                  tuple(msg.velocity), tuple(msg.effort)))
                             if suffix == topics.GROUND_TRUTH_STATE:
-                                truth_times.append((_ns(msg.header.stamp), message.publish_time))
+                                truth_times.append((to_ns(msg.header.stamp), message.publish_time))
                             break
                     else:
                         ns = _split(topic, topics.PREDICTED_PATH)
                         if ns is not None:
                             data.predicted_paths.setdefault(ns, []).append(
-                                (_ns(msg.header.stamp), _path_xy(msg)))
+                                (to_ns(msg.header.stamp), _path_xy(msg)))
                             continue
                         ns = _split(topic, topics.PLAN)
                         if ns is not None and msg.poses:
-                            times = np.array([_ns(p.header.stamp) * 1e-9 for p in msg.poses])
+                            times = np.array([to_ns(p.header.stamp) * 1e-9 for p in msg.poses])
                             pts = np.array([[p.pose.position.x, p.pose.position.y]
                                             for p in msg.poses])
                             data.plans[ns] = PathReference(times, pts)
@@ -183,7 +180,7 @@ def read_run(path: str | Path) -> RunData:
                         ns = _split(topic, topics.OBSTACLES)
                         if ns is not None and msg.markers:
                             obs = decode(msg).obstacles
-                            stamp = obs[0].stamp_ns if obs else _ns(msg.markers[0].header.stamp)
+                            stamp = obs[0].stamp_ns if obs else to_ns(msg.markers[0].header.stamp)
                             data.obstacles.setdefault(ns, []).append((stamp, obs))
                             data.obstacle_predictions.setdefault(ns, []).append(
                                 (stamp, _prediction_strips(msg)))

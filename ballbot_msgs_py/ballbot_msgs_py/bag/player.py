@@ -29,6 +29,7 @@ from typing import Callable
 from ballbot_msgs_py.bag.reader import BagReader
 from ballbot_msgs_py.errors import BagError
 from ballbot_msgs_py.node_runtime import install_stop_handlers, restore_handlers
+from ballbot_msgs_py.stamps import split_ns
 
 CLOCK_TOPIC = "/clock"
 
@@ -130,7 +131,8 @@ class BagPlayer:
     # -- clock --------------------------------------------------------------------------------
     def _publish_clock(self, t_ns: int) -> None:
         from builtin_interfaces.msg import Time
-        msg = self._clock_cls(clock=Time(sec=t_ns // 1_000_000_000, nanosec=t_ns % 1_000_000_000))
+        sec, nanosec = split_ns(t_ns)
+        msg = self._clock_cls(clock=Time(sec=sec, nanosec=nanosec))
         self._clock_pub.publish(msg)
         self.stats.clock_messages += 1
 

@@ -32,6 +32,7 @@ from mcap.stream_reader import breakup_chunk
 
 from ballbot_msgs_py.bag import offered_qos as bag_qos
 from ballbot_msgs_py.errors import BagError
+from ballbot_msgs_py.stamps import NS_PER_S
 
 MAGIC = b"\x89MCAP0\r\n"
 SUPPORTED_METADATA_VERSIONS = range(1, 10)
@@ -565,7 +566,7 @@ def _stamp(ns: int | None) -> str:
     if ns is None:
         return "-"
     import datetime
-    sec, rem = divmod(ns, 1_000_000_000)
+    sec, rem = divmod(ns, NS_PER_S)
     try:
         dt = datetime.datetime.fromtimestamp(sec, tz=datetime.timezone.utc)
         text = dt.strftime("%b %d %Y %H:%M:%S") + f".{rem:09d} UTC"
@@ -582,7 +583,7 @@ def format_info(info: BagInfo) -> str:
         f"Bag size:          {_human_size(info.size_bytes)}",
         f"Storage id:        {info.storage_identifier}",
         f"ROS Distro:        {info.ros_distro or '(unknown)'}",
-        f"Duration:          {dur // 1_000_000_000}.{dur % 1_000_000_000:09d}s",
+        f"Duration:          {dur // NS_PER_S}.{dur % NS_PER_S:09d}s",
         f"Start:             {_stamp(info.start_ns)}",
         f"End:               {_stamp(info.end_ns)}",
         f"Messages:          {info.message_count}",

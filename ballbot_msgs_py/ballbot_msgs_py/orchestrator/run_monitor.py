@@ -29,6 +29,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 from ballbot_msgs_py import topics
+from ballbot_msgs_py.stamps import seconds_to_ns, set_stamp, to_ns
 
 SCENARIO_TOPIC = "/ballbot/scenario"
 #: Node-name prefix of ballbot_msgs_py.bag.recorder's node.
@@ -69,8 +70,7 @@ def make_path(times: np.ndarray, positions: np.ndarray, frame_id: str = topics.O
     path.header.frame_id = frame_id
     for t, (x, y) in zip(times, positions):
         pose = PoseStamped()
-        ns = int(round(float(t) * 1e9))
-        pose.header.stamp.sec, pose.header.stamp.nanosec = divmod(ns, 1_000_000_000)
+        set_stamp(pose.header.stamp, seconds_to_ns(t))
         pose.header.frame_id = frame_id
         pose.pose.position.x = float(x)
         pose.pose.position.y = float(y)
@@ -94,7 +94,7 @@ class _Track:
         if len(msg.position) != 5:
             return
         self.arrivals.append(time.monotonic_ns())
-        self.stamps.append(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
+        self.stamps.append(to_ns(msg.header.stamp))
         self.position.append(tuple(msg.position))
         self.velocity.append(tuple(msg.velocity) if len(msg.velocity) == 5 else (np.nan,) * 5)
         self.effort.append(tuple(msg.effort))
@@ -159,7 +159,7 @@ class RunMonitor(Node):
         return callback
 
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:
-        stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        stamp = to_ns(msg.header.stamp)
         with self._lock:
             for status in msg.status:
                 self.diagnostics.append(
