@@ -13,10 +13,9 @@ import sys
 import time
 
 import rclpy
-from rclpy.executors import ExternalShutdownException
 from sensor_msgs.msg import JointState
 
-from ballbot_msgs_py.node_runtime import make_executor, spin_until_shutdown
+from tests.ros_harness import spin_node_until_shutdown
 from ballbot_msgs_py.qos import STREAM
 
 
@@ -41,16 +40,7 @@ def main() -> int:
 
     node.create_subscription(JointState, sys.argv[1], on_msg, STREAM)
     node.create_timer(0.001, flush)
-    executor = make_executor()
-    executor.add_node(node)
-    try:
-        spin_until_shutdown(executor)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return spin_node_until_shutdown(node)
 
 
 if __name__ == "__main__":

@@ -9,10 +9,9 @@ from __future__ import annotations
 import sys
 
 import rclpy
-from rclpy.executors import ExternalShutdownException
 from sensor_msgs.msg import JointState
 
-from ballbot_msgs_py.node_runtime import make_executor, spin_until_shutdown
+from tests.ros_harness import spin_node_until_shutdown
 
 
 def main() -> int:
@@ -23,16 +22,7 @@ def main() -> int:
     node = rclpy.create_node("ros_echo")
     pub = node.create_publisher(JointState, sys.argv[2], 100)
     node.create_subscription(JointState, sys.argv[1], pub.publish, 100)
-    executor = make_executor()
-    executor.add_node(node)
-    try:
-        spin_until_shutdown(executor)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return spin_node_until_shutdown(node)
 
 
 if __name__ == "__main__":

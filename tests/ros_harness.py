@@ -8,6 +8,7 @@ checks that none survives.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import subprocess
@@ -119,18 +120,76 @@ def wait_until(predicate, timeout: float, interval: float = 0.02) -> bool:
     return bool(predicate())
 
 
-def assert_no_leftovers(marker: str = str(REPO)) -> None:
-    """Fail if any process whose command line mentions ``marker`` and ``-m ballbot`` survives."""
+def session_processes():
+    """``(pid, argv)`` of every other process in this test session's ROS domain (from /proc)."""
     me = os.getpid()
-    left = []
+    marker = f"ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID')}".encode()
     for entry in Path("/proc").iterdir():
         if not entry.name.isdigit() or int(entry.name) == me:
             continue
         try:
-            cmd = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
-            environ = (entry / "environ").read_bytes()
+            argv = (entry / "cmdline").read_bytes().split(b"\0")
+            environ = (entry / "environ").read_bytes().split(b"\0")
         except OSError:
             continue
-        if "-m ballbot_" in cmd and f"ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID')}".encode() in environ:
-            left.append(f"{entry.name}: {cmd.strip()}")
+        if marker in environ:
+            yield int(entry.name), [a.decode(errors="replace") for a in argv if a]
+
+
+def pids_of(module: str) -> list[int]:
+    """Pids of ``python -m module`` processes of this test session's ROS domain."""
+    return [pid for pid, argv in session_processes() if "-m" in argv and module in argv]
+
+
+def assert_no_leftovers(marker: str = str(REPO)) -> None:
+    """Fail if any process of this session's domain started with ``-m ballbot_...`` survives."""
+    left = [f"{pid}: {' '.join(argv)}" for pid, argv in session_processes()
+            if "-m ballbot_" in " ".join(argv)]
     assert not left, "processes left behind:\n" + "\n".join(left)
+
+
+@contextlib.contextmanager
+def probe_node(name: str):
+    """A test's own rclpy node and single-threaded executor, shut down on exit."""
+    import rclpy
+    import rclpy.executors
+
+    rclpy.init()
+    node = rclpy.create_node(name)
+    executor = rclpy.executors.SingleThreadedExecutor()
+    executor.add_node(node)
+    try:
+        yield node, executor
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+def spin_until(executor, predicate, timeout: float) -> bool:
+    """Spin ``executor`` until ``predicate()`` is true or ``timeout`` s of wall time pass."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        executor.spin_once(timeout_sec=0.01)
+    return bool(predicate())
+
+
+def spin_node_until_shutdown(node) -> int:
+    """Spin a helper node on the project's executor until SIGINT/SIGTERM; returns 0."""
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+
+    from ballbot_msgs_py.node_runtime import make_executor, spin_until_shutdown
+
+    executor = make_executor()
+    executor.add_node(node)
+    try:
+        spin_until_shutdown(executor)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0

@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.ros_harness import CONFIG, REPO, NodeProcess, assert_no_leftovers
+from tests.ros_harness import CONFIG, REPO, NodeProcess, assert_no_leftovers, pids_of
 from tests.test_faults_messages import NS, Probe, check_truth, probe  # noqa: F401 (fixture)
 
 pytestmark = [pytest.mark.faults, pytest.mark.ros, pytest.mark.slow]
@@ -35,22 +35,6 @@ ORCH = [sys.executable, str(REPO / "orchestrate.py")]
 MODEL = ["--params-file", str(CONFIG / "model.yaml")]
 PAPER_STATIC = CONFIG / "scenarios" / "paper_static.yaml"
 CTRL_NS = 20_000_000
-
-
-def _pids_of(module: str) -> list[int]:
-    marker = f"ROS_DOMAIN_ID={os.environ['ROS_DOMAIN_ID']}".encode()
-    found = []
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            cmd = (entry / "cmdline").read_bytes().split(b"\0")
-            env = (entry / "environ").read_bytes().split(b"\0")
-        except OSError:
-            continue
-        if b"-m" in cmd and module.encode() in cmd and marker in env:
-            found.append(int(entry.name))
-    return found
 
 
 def _wait_for(predicate, timeout: float):
@@ -82,7 +66,7 @@ def test_sigkill_of_each_node_is_named_and_the_run_stops(tmp_path, victim):
             "the simulator never started"
         time.sleep(2.0)                                     # mid-run
         assert proc.poll() is None, proc.communicate()
-        pids = _pids_of(victim)
+        pids = pids_of(victim)
         assert len(pids) == 1, pids
         os.kill(pids[0], signal.SIGKILL)
         t0 = time.monotonic()

@@ -22,7 +22,7 @@ import time
 
 import pytest
 
-from tests.ros_harness import CONFIG, NodeProcess
+from tests.ros_harness import CONFIG, NodeProcess, probe_node, spin_until
 
 rclpy = pytest.importorskip("rclpy")
 
@@ -50,23 +50,8 @@ RELIABLE = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
 
 @pytest.fixture
 def ros_node():
-    rclpy.init()
-    node = rclpy.create_node("qos_matrix_test")
-    executor = rclpy.executors.SingleThreadedExecutor()
-    executor.add_node(node)
-    yield node, executor
-    executor.shutdown()
-    node.destroy_node()
-    rclpy.try_shutdown()
-
-
-def spin_until(executor, predicate, timeout: float) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        executor.spin_once(timeout_sec=0.01)
-    return bool(predicate())
+    with probe_node("qos_matrix_test") as pair:
+        yield pair
 
 
 def _path() -> Path:

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from ballbot_msgs_py.orchestrator.supervisor import Supervisor, describe_exit, wait_any
-from tests.ros_harness import REPO
+from tests.ros_harness import REPO, pids_of
 
 ORCH = [sys.executable, str(REPO / "orchestrate.py")]
 
@@ -139,23 +139,6 @@ def test_report_of_a_non_bag_is_one_line(tmp_path):
 
 # --- a real run: kill one node mid-run -------------------------------------------------------------
 
-def _pids_of(module: str) -> list[int]:
-    """Pids of ``python -m module`` processes of this test session's ROS domain."""
-    marker = f"ROS_DOMAIN_ID={os.environ['ROS_DOMAIN_ID']}".encode()
-    found = []
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            cmd = (entry / "cmdline").read_bytes().split(b"\0")
-            env = (entry / "environ").read_bytes().split(b"\0")
-        except OSError:
-            continue
-        if b"-m" in cmd and module.encode() in cmd and marker in env:
-            found.append(int(entry.name))
-    return found
-
-
 def _wait_for(predicate, timeout):
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
@@ -185,7 +168,7 @@ def test_killed_node_is_named_and_everything_stops(tmp_path, victim):
             "the simulator never started"
         time.sleep(2.0)                                   # mid-run
         assert proc.poll() is None, proc.communicate()
-        pids = _pids_of(victim)
+        pids = pids_of(victim)
         assert len(pids) == 1
         os.kill(pids[0], signal.SIGKILL)
         t0 = time.monotonic()

@@ -21,12 +21,11 @@ import re
 import signal
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
 
-from tests.ros_harness import CONFIG, REPO, NodeProcess
+from tests.ros_harness import CONFIG, REPO, NodeProcess, probe_node, spin_until
 
 rclpy = pytest.importorskip("rclpy")
 
@@ -49,23 +48,8 @@ TWO_ROBOTS = CONFIG / "scenarios" / "two_robots.yaml"
 
 @pytest.fixture
 def ros_node():
-    rclpy.init()
-    node = rclpy.create_node("planner_test")
-    executor = rclpy.executors.SingleThreadedExecutor()
-    executor.add_node(node)
-    yield node, executor
-    executor.shutdown()
-    node.destroy_node()
-    rclpy.try_shutdown()
-
-
-def spin_until(executor, predicate, timeout: float) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        executor.spin_once(timeout_sec=0.01)
-    return bool(predicate())
+    with probe_node("planner_test") as pair:
+        yield pair
 
 
 def make_path(frame, stamps_ns, xy) -> Path:
