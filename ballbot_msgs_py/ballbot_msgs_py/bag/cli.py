@@ -1,12 +1,14 @@
-"""Command lines of the bag tools: ``orchestrate.py record | play | info``.
+"""Command lines of the bag tools: ``ballbot bag record | play | info | reindex`` (the first
+three also as ``ballbot record`` etc.).
 
 Each ``*_main(argv) -> int`` parses its arguments (``--help`` needs no ROS graph), prints problems
 as one ``<command>: error: ...`` line on stderr and returns the exit code, never a traceback for a
 user error:
 
 - 0: done (record also after Ctrl-C/SIGTERM, which finalize the bag; play after Ctrl-C);
-- 1: ``info`` on a damaged bag (the readable part is printed, then the error line); any bag or
-  file-system error of record or play (play refuses a damaged bag unless ``--partial``);
+- 1: ``info`` on a damaged bag or one without metadata.yaml (the readable part is printed,
+  then one line saying to run ``ballbot bag reindex BAG``); any bag or file-system error of
+  record or play (play refuses such a bag unless ``--partial``);
 - 2: bad arguments (argparse), or ``info`` on something with nothing readable (empty file,
   random bytes, a directory without a bag).
 """
@@ -226,31 +228,78 @@ def info_main(argv: Sequence[str] | None = None, prog: str = "info") -> int:
         return EXIT_UNUSABLE
     info = reader.info
     print(format_info(info), flush=True)
-    if info.damaged:
-        damage = next((p for p in info.problems if "truncated" in p or "damaged" in p
-                       or "corrupt" in p or "summary" in p), info.problems[-1])
-        _error(prog, f"damaged bag: {damage}")
+    if info.needs_reindex:
+        from ballbot_msgs_py.bag.reader import reindex_hint
+        _error(prog, reindex_hint(info))
         return EXIT_DAMAGED
+    return EXIT_OK
+
+
+# ---------------------------------------------------------------------------------------------
+# reindex
+# ---------------------------------------------------------------------------------------------
+def reindex_parser(prog: str = "reindex") -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog=prog, description="Rebuild metadata.yaml and the MCAP summary (chunk indexes, "
+        "statistics) of a bag whose recording did not finish (a killed recorder), from what is "
+        "on disk, like `ros2 bag reindex`.",
+        epilog="Every complete chunk is kept; a record cut off by the kill, or a corrupt chunk, "
+               "is dropped. Files that are already finished are left as they are. Exit status: "
+               "0 done, 2 nothing readable.")
+    p.add_argument("bag", metavar="BAG", help="bag directory (or a lone .mcap file)")
+    return p
+
+
+def reindex_main(argv: Sequence[str] | None = None, prog: str = "reindex") -> int:
+    args = reindex_parser(prog).parse_args(list(sys.argv[1:] if argv is None else argv))
+    from ballbot_msgs_py.bag.reindex import reindex
+
+    try:
+        result = reindex(args.bag)
+    except BagError as exc:
+        _error(prog, exc)
+        return EXIT_UNUSABLE
+    except OSError as exc:
+        _error(prog, f"{exc.filename or args.bag}: {exc.strerror or exc}")
+        return EXIT_UNUSABLE
+    done = (f"rewrote {', '.join(p.name for p in result.rewritten)}" if result.rewritten
+            else "every file already had its summary")
+    meta = "; wrote metadata.yaml" if result.metadata_written else ""
+    print(f"reindex: {result.messages} message(s) in {len(result.files)} file(s): {done}{meta}",
+          file=sys.stderr, flush=True)
+    for problem in result.dropped:
+        print(f"reindex: note: {problem}", file=sys.stderr, flush=True)
     return EXIT_OK
 
 
 # ---------------------------------------------------------------------------------------------
 # dispatch (``orchestrate.py record|play|info ...`` calls ``main([command, *args])``)
 # ---------------------------------------------------------------------------------------------
-COMMANDS = {"record": record_main, "play": play_main, "info": info_main}
+COMMANDS = {"record": record_main, "play": play_main, "info": info_main,
+            "reindex": reindex_main}
+
+
+def bag_main(argv: Sequence[str] | None = None, prog: str = "bag") -> int:
+    """``ballbot bag record|play|info|reindex ...`` -> exit code."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] in ("-h", "--help"):
+        print(f"usage: {prog} {{{','.join(COMMANDS)}}} ...\n\n"
+              f"Run '{prog} COMMAND --help' for the arguments of a command.")
+        return EXIT_OK
+    if not argv or argv[0] not in COMMANDS:
+        got = f"unknown command {argv[0]!r}; " if argv else ""
+        _error(prog, f"{got}expected one of: {', '.join(COMMANDS)}")
+        return EXIT_UNUSABLE
+    name, rest = argv[0], argv[1:]
+    try:
+        return COMMANDS[name](rest, prog=f"{prog} {name}")
+    except KeyboardInterrupt:
+        return EXIT_OK
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``main(["info", "BAG"])`` -> exit code. The first item names the command."""
-    argv = list(sys.argv[1:] if argv is None else argv)
-    if not argv or argv[0] not in COMMANDS:
-        print(f"usage: orchestrate.py {{{','.join(COMMANDS)}}} ...", file=sys.stderr)
-        return EXIT_UNUSABLE
-    name, rest = argv[0], argv[1:]
-    try:
-        return COMMANDS[name](rest, prog=f"orchestrate.py {name}")
-    except KeyboardInterrupt:
-        return EXIT_OK
+    return bag_main(argv, prog="orchestrate.py")
 
 
 if __name__ == "__main__":

@@ -26,7 +26,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable
 
-from ballbot_msgs_py.bag.reader import BagReader
+from ballbot_msgs_py.bag.reader import BagReader, reindex_hint
 from ballbot_msgs_py.errors import BagError
 from ballbot_msgs_py.node_runtime import install_stop_handlers, restore_handlers
 from ballbot_msgs_py.stamps import split_ns
@@ -89,9 +89,9 @@ class BagPlayer:
         self.log = log
         self.stats = PlayStats()
         info = reader.info
-        if info.damaged and not options.partial:
-            raise BagError(f"{info.path}: bag is damaged ({info.problems[-1]}); "
-                           f"use --partial to play the readable part")
+        if info.needs_reindex and not options.partial:
+            raise BagError(f"{info.path}: {reindex_hint(info)}, or use --partial to play the "
+                           "readable part")
         known = {t.name for t in info.topics}
         if options.topics is not None:
             missing = [t for t in options.topics if t not in known]

@@ -81,6 +81,8 @@ class BagInfo:
     chunks_read: int = 0
     profile: str = ""
     library: str = ""
+    #: metadata.yaml missing or a file without its summary: ``ballbot bag reindex`` repairs it
+    needs_reindex: bool = False
 
     @property
     def duration_ns(self) -> int:
@@ -417,6 +419,7 @@ class BagReader:
             raise _err(self.path, "not a regular file or directory")
         self._files = [_McapFile(p, verify) for p in files]
         self.info = self._build_info(files, meta, problems)
+        self.info.needs_reindex = self.info.damaged or (self.path.is_dir() and meta is None)
 
     def _resolve(self, rel: str) -> Path:
         p = self.path / rel
@@ -543,6 +546,17 @@ def _distro_from_records(records: list[Metadata]) -> str:
             if rec.metadata.get("ROS_DISTRO"):
                 return str(rec.metadata["ROS_DISTRO"])
     return ""
+
+
+def reindex_hint(info: BagInfo) -> str:
+    """One clause saying what is wrong with a bag and how to repair it (info and play)."""
+    command = f"run 'ballbot bag reindex {info.path}'"
+    if info.damaged:
+        problem = next((p for p in info.problems if "truncated" in p or "without a summary" in p
+                        or "corrupt" in p or "damaged" in p), info.problems[-1])
+        return f"damaged bag: {problem}; {command} to rebuild its index"
+    problem = next((p for p in info.problems if "metadata.yaml missing" in p), "not finalized")
+    return f"bag needs reindexing ({problem}): {command}"
 
 
 def read_info(path: str | os.PathLike) -> BagInfo:

@@ -76,6 +76,59 @@ def dump_yaml(data: Any) -> str:
                      allow_unicode=True, width=1 << 30)
 
 
+def bag_metadata(topics, files, ros_distro: str = "jazzy",
+                 custom_data: dict[str, str] | None = None) -> dict[str, Any]:
+    """The ``rosbag2_bagfile_information`` mapping (version 9) of a bag.
+
+    Parameters
+    ----------
+    topics : iterable of (name, type, serialization_format, offered_qos_profiles, type_hash,
+        message_count)
+    files : iterable of (relative path, start ns or None, end ns or None, message count)
+        The bag's files in order; the bag's times and count are their union.
+    """
+    files = list(files)
+    starts = [f[1] for f in files if f[1] is not None]
+    ends = [f[2] for f in files if f[2] is not None]
+    start = min(starts) if starts else 0
+    duration = (max(ends) - start) if starts and ends else 0
+    return {
+        "version": METADATA_VERSION,
+        "storage_identifier": "mcap",
+        "duration": {"nanoseconds": duration},
+        "starting_time": {"nanoseconds_since_epoch": start},
+        "message_count": sum(int(f[3]) for f in files),
+        "topics_with_message_count": [{
+            "topic_metadata": {
+                "name": name,
+                "type": type_name,
+                "serialization_format": fmt,
+                "offered_qos_profiles": [dict(p) for p in profiles],
+                "type_description_hash": type_hash,
+            },
+            "message_count": int(count),
+        } for name, type_name, fmt, profiles, type_hash, count in topics],
+        "compression_format": "",
+        "compression_mode": "",
+        "relative_file_paths": [f[0] for f in files],
+        "files": [{
+            "path": path,
+            "starting_time": {"nanoseconds_since_epoch": f_start if f_start is not None else 0},
+            "duration": {"nanoseconds": (f_end - f_start) if f_start is not None else 0},
+            "message_count": int(count),
+        } for path, f_start, f_end, count in files],
+        "custom_data": dict(custom_data or {}) or None,
+        "ros_distro": ros_distro,
+    }
+
+
+def write_metadata_yaml(bag_dir: Path, meta: dict[str, Any]) -> None:
+    """Write ``bag_dir/metadata.yaml`` atomically (temporary file, then rename)."""
+    tmp = Path(bag_dir) / "metadata.yaml.tmp"
+    tmp.write_text(dump_yaml({"rosbag2_bagfile_information": meta}), encoding="utf-8")
+    os.replace(tmp, Path(bag_dir) / "metadata.yaml")
+
+
 class BagWriter:
     """Write one rosbag2 MCAP bag. Use as a context manager or call :meth:`close`.
 
@@ -194,37 +247,11 @@ class BagWriter:
     def metadata(self) -> dict[str, Any]:
         """The ``rosbag2_bagfile_information`` mapping (version 9) for the current state."""
         st = self.stats
-        start = st.start_ns if st.start_ns is not None else 0
-        duration = (st.end_ns - st.start_ns) if st.start_ns is not None else 0
-        topics = [{
-            "topic_metadata": {
-                "name": t.name,
-                "type": t.type,
-                "serialization_format": t.serialization_format,
-                "offered_qos_profiles": [dict(p) for p in t.offered_qos_profiles],
-                "type_description_hash": t.type_hash,
-            },
-            "message_count": t.message_count,
-        } for t in self.topics.values()]
-        return {
-            "version": METADATA_VERSION,
-            "storage_identifier": "mcap",
-            "duration": {"nanoseconds": duration},
-            "starting_time": {"nanoseconds_since_epoch": start},
-            "message_count": st.messages,
-            "topics_with_message_count": topics,
-            "compression_format": "",
-            "compression_mode": "",
-            "relative_file_paths": [self.mcap_name],
-            "files": [{
-                "path": self.mcap_name,
-                "starting_time": {"nanoseconds_since_epoch": start},
-                "duration": {"nanoseconds": duration},
-                "message_count": st.messages,
-            }],
-            "custom_data": dict(self.custom_data) or None,
-            "ros_distro": self.ros_distro,
-        }
+        return bag_metadata(
+            [(t.name, t.type, t.serialization_format, t.offered_qos_profiles, t.type_hash,
+              t.message_count) for t in self.topics.values()],
+            [(self.mcap_name, st.start_ns, st.end_ns, st.messages)],
+            self.ros_distro, self.custom_data)
 
     def close(self) -> dict[str, Any]:
         """Finish the file (summary, ``rosbag2`` metadata record) and write metadata.yaml."""
@@ -239,9 +266,7 @@ class BagWriter:
             os.fsync(self._stream.fileno())
             self._stream.close()
             self._closed = True
-            tmp = self.path / "metadata.yaml.tmp"
-            tmp.write_text(dump_yaml({"rosbag2_bagfile_information": meta}), encoding="utf-8")
-            os.replace(tmp, self.path / "metadata.yaml")
+            write_metadata_yaml(self.path, meta)
         except OSError as exc:
             self._closed = True
             raise BagError(f"{self.path}: cannot finish bag: {exc.strerror or exc}") from None

@@ -7,6 +7,7 @@
     campaign SPEC.yaml --out DIR [--jobs N] [--runs N] [--seed S] [--scheduler ADDRESS]
         [--bags none|failed|all] [--domain-base N]
     record -o DIR (--topics T ... | --all) | play BAG [...] | info BAG
+    bag record|play|info|reindex BAG
 
 Commands are looked up in ``COMMANDS`` (name -> (module, function, summary)) and imported only
 when run, so ``--help`` is fast and needs no ROS graph. Each function takes the remaining
@@ -34,6 +35,8 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
              "replay a bag (directory or .mcap) into the graph"),
     "info": ("ballbot_msgs_py.bag.cli", "info_main",
              "print a bag's topics, types, counts and duration"),
+    "bag": ("ballbot_msgs_py.bag.cli", "bag_main",
+            "bag tools: record | play | info | reindex (rebuild an unfinished bag's index)"),
 }
 
 

@@ -1,0 +1,101 @@
+"""Bags survive any kill: a recorder SIGKILLed mid-run leaves every complete chunk, and
+``bag reindex`` makes the bag whole for every reader; ``info`` and ``play`` say when it is needed.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import time
+
+import pytest
+
+from ballbot_msgs_py.bag.reader import BagReader
+from ballbot_msgs_py.bag.reindex import reindex
+from tests.bag_checks import check_bag_independently, mcap_file_of
+from tests.process_checks import (ORCH, REPO, kill_marked, marked_processes, start_run,
+                                  wait_for)
+from tests.test_bag_format import write_bag
+
+
+def _cli(*args):
+    return subprocess.run(ORCH + list(args), capture_output=True, text=True, timeout=120,
+                          cwd=REPO)
+
+
+def test_reindex_of_a_cut_recording_keeps_every_complete_chunk(tmp_path):
+    bag = tmp_path / "bag"
+    written = write_bag(bag, n=2000, chunk_size=4096)
+    mcap = mcap_file_of(bag)
+    data = mcap.read_bytes()
+    mcap.write_bytes(data[: int(len(data) * 0.6)])          # the kill: mid-chunk, no summary
+    (bag / "metadata.yaml").unlink()
+    before = BagReader(bag).info
+    assert before.needs_reindex and before.damaged and 0 < before.message_count < len(written)
+
+    result = reindex(bag)
+    assert result.rewritten == [mcap] and result.messages == before.message_count
+    assert not list(bag.glob("*.tmp"))
+    counts = check_bag_independently(bag)                  # metadata == summary == both readers
+    assert sum(counts.values()) == before.message_count and counts["/empty"] == 0
+    after = BagReader(bag)
+    assert not after.info.needs_reindex and not after.info.problems
+    got = [(m.topic, m.log_time, m.publish_time, m.data) for m in after.messages()]
+    assert got == sorted(written, key=lambda w: w[1])[: len(got)]   # untouched, in order
+    assert reindex(bag).rewritten == []                             # nothing left to do
+
+
+def test_info_and_play_say_when_a_bag_needs_reindexing(tmp_path):
+    bag = tmp_path / "bag"
+    write_bag(bag, n=200)
+    (bag / "metadata.yaml").unlink()
+    for command in ("info", "play"):
+        res = _cli(command, str(bag))
+        assert res.returncode == 1, res.stderr
+        errors = [line for line in res.stderr.splitlines() if "error:" in line]
+        assert len(errors) == 1 and "needs reindexing" in errors[0], res.stderr
+        assert f"bag reindex {bag}" in errors[0] and "Traceback" not in res.stderr
+    res = _cli("bag", "reindex", str(bag))
+    assert res.returncode == 0, res.stderr
+    assert "wrote metadata.yaml" in res.stderr
+    assert _cli("info", str(bag)).returncode == 0
+    res = _cli("bag", "reindex", str(tmp_path / "nothing"))
+    assert res.returncode == 2 and len(res.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.ros
+def test_sigkilled_recorder_then_reindex_gives_a_bag_every_reader_reads(tmp_path):
+    bag = tmp_path / "bag"
+    proc, marker = start_run(["config/scenarios/paper_static.yaml", "--bag", str(bag), "--out",
+                              str(tmp_path / "out"), "--duration", "20", "--quiet"])
+    try:
+        log = tmp_path / "out" / "logs" / "sim_node.log"
+        assert wait_for(lambda: log.exists() and "starting at t = 0" in log.read_text(), 120)
+        time.sleep(2.0)
+        recorder = [pid for pid, cmd in marked_processes(marker).items()
+                    if " record -o " in cmd]
+        assert len(recorder) == 1, marked_processes(marker)
+        os.kill(recorder[0], signal.SIGKILL)
+        killed_at = time.time_ns()
+        _, err = proc.communicate(timeout=60)
+    finally:
+        kill_marked(marker)
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 1 and "node recorder died (killed by SIGKILL" in err, err
+    assert not (bag / "metadata.yaml").exists()
+    info = BagReader(bag).info
+    assert info.needs_reindex and info.message_count > 0
+    res = _cli("bag", "reindex", str(bag))
+    assert res.returncode == 0, res.stderr
+    counts = check_bag_independently(bag)
+    assert sum(counts.values()) == info.message_count
+    assert counts["/ballbot/ground_truth/state"] > 50, counts
+    last = max(m.log_time for m in BagReader(bag).messages(["/clock"]))
+    lost = (killed_at - last) / 1e9
+    # the recorder's clock is the wall clock; only the last unflushed chunk (<= 0.5 s) is lost
+    assert lost < 3.0, lost
+    print(f"\nrecorder SIGKILLed: {sum(counts.values())} messages kept after reindex, the last "
+          f"{lost:.2f} s before the kill lost")
