@@ -54,13 +54,29 @@ def test_measurement_round_trip_bit_exact():
     assert q2.tobytes() == q.tobytes()
 
 
-def test_state_round_trip_with_3_and_5_efforts():
+def test_state_round_trip_and_equal_lengths():
     q, qd = RNG.normal(size=5), RNG.normal(size=5)
-    for n in (3, 5):
-        e = RNG.normal(size=n)
-        stamp, q2, qd2, e2 = cv.parse_state(_wire(cv.state_msg(123, q, qd, e)), effort_size=n)
-        assert stamp == 123
-        np.testing.assert_array_equal(np.concatenate([q2, qd2, e2]), np.concatenate([q, qd, e]))
+    e = RNG.normal(size=5)
+    stamp, q2, qd2, e2 = cv.parse_state(_wire(cv.state_msg(123, q, qd, e)), effort_size=5)
+    assert stamp == 123
+    np.testing.assert_array_equal(np.concatenate([q2, qd2, e2]), np.concatenate([q, qd, e]))
+    # ground truth: no effort at all (JointState: each non-empty field has one value per name)
+    truth = _wire(cv.state_msg(7, q, qd))
+    assert len(truth.effort) == 0 and len(truth.name) == len(truth.position) == 5
+    stamp, q2, _, e2 = cv.parse_state(truth, effort_size=0)
+    assert stamp == 7 and e2.size == 0 and np.array_equal(q2, q)
+    with pytest.raises(cv.MessageError):
+        cv.state_msg(0, q, qd, [1.0, 2.0, 3.0])           # 3 efforts for 5 names: refused
+
+
+def test_wheel_joint_state_round_trip():
+    angle, speed, torque = RNG.normal(size=3), RNG.normal(size=3), RNG.normal(size=3)
+    msg = _wire(cv.wheel_joint_state(9, angle, speed, torque))
+    assert list(msg.name) == ["wheel_1", "wheel_2", "wheel_3"]
+    stamp, a2, s2, t2 = cv.parse_wheel_joint_state(msg)
+    assert stamp == 9
+    np.testing.assert_array_equal(np.concatenate([a2, s2, t2]),
+                                  np.concatenate([angle, speed, torque]))
 
 
 def test_torque_round_trip_and_reordered_names():

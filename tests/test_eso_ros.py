@@ -249,7 +249,7 @@ def test_lockstep_estimate_tracks_ground_truth(probe, node_processes, tmp_path, 
         estimates[stamp] = (q, qd)
     pairs = []
     for msg in p.truth:
-        stamp, q, qd, _ = cv.parse_state(msg, effort_size=3)
+        stamp, q, qd, _ = cv.parse_state(msg, effort_size=0)
         if stamp >= 500 * MS and stamp in estimates:
             pairs.append((q, qd, *estimates[stamp]))
     assert len(pairs) >= 0.9 * (SIM_DURATION - 0.5) * 100  # truth at 100 Hz, matched by stamp

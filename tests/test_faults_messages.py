@@ -90,12 +90,14 @@ class Probe:
     def __init__(self, name: str, attacker: bool = True):
         self.node = rclpy.create_node(name)
         self.lock = threading.Lock()
-        self.truth: list[tuple[int, np.ndarray, np.ndarray, np.ndarray]] = []
+        self.truth: list[tuple[int, np.ndarray, np.ndarray]] = []
+        self.applied: list[np.ndarray] = []   # joint_states effort: applied torques
         self.estimates: list[tuple[int, np.ndarray]] = []
         self.diags: list[tuple[str, dict[str, str]]] = []
         self.markers: list[int] = []
         n = self.node
         n.create_subscription(JointState, topics.GROUND_TRUTH_STATE, self._on_truth, STREAM)
+        n.create_subscription(JointState, topics.JOINT_STATES, self._on_wheels, STREAM)
         n.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diag, DIAGNOSTICS)
         n.create_subscription(MarkerArray, topics.OBSTACLES, self._on_markers, 10)
         if attacker:  # (a command publisher would let the sim start before the controller)
@@ -113,8 +115,11 @@ class Probe:
     def _on_truth(self, msg: JointState) -> None:
         stamp = msg.header.stamp.sec * NS + msg.header.stamp.nanosec
         with self.lock:
-            self.truth.append((stamp, np.array(msg.position), np.array(msg.velocity),
-                               np.array(msg.effort)))
+            self.truth.append((stamp, np.array(msg.position), np.array(msg.velocity)))
+
+    def _on_wheels(self, msg: JointState) -> None:
+        with self.lock:       # the applied wheel torques
+            self.applied.append(np.array(msg.effort))
 
     def _on_diag(self, msg: DiagnosticArray) -> None:
         with self.lock:
@@ -183,10 +188,11 @@ def attach_lqr(p: Probe) -> None:
 def check_truth(p: Probe, end_ns: int, torque_limit: float = 10.0) -> dict:
     with p.lock:
         truth = list(p.truth)
+        eff = np.array(p.applied)
     assert truth and truth[-1][0] >= end_ns, "the sim did not reach the end of its duration"
     pos = np.array([t[1] for t in truth])
     vel = np.array([t[2] for t in truth])
-    eff = np.array([t[3] for t in truth])
+    assert len(eff) > 0.9 * len(truth)
     assert np.isfinite(pos).all() and np.isfinite(vel).all() and np.isfinite(eff).all()
     assert np.abs(eff).max() <= torque_limit + 1e-12
     tilt = np.degrees(np.abs(pos[:, 2:4]).max())

@@ -206,7 +206,7 @@ def test_stale_estimate_makes_the_controller_fall_back(probe, node_processes, tm
     assert procs["sim"].popen.returncode in (0, 1), procs["sim"].logs()
     assert procs["nmpc"].alive(), procs["nmpc"].logs()
     with p.lock:
-        eff = np.array([t[3] for t in p.truth])
+        eff = np.array(p.applied)           # joint_states: the torques the plant received
     assert eff.size and np.isfinite(eff).all()
     diags = _nmpc_diags(p)
     assert diags, "no controller diagnostics"
@@ -244,7 +244,7 @@ def test_latency_on_the_measurement_path_realtime(probe, node_processes, tmp_pat
     assert procs["nmpc"].alive(), procs["nmpc"].logs()
     with p.lock:
         truth = list(p.truth)
-    eff = np.array([t[3] for t in truth])
+        eff = np.array(p.applied)           # joint_states: the torques the plant received
     assert eff.size and np.isfinite(eff).all() and np.abs(eff).max() <= 10.0 + 1e-12
     diags = _nmpc_diags(p)
     assert diags, "no controller diagnostics"

@@ -166,3 +166,22 @@ def test_tracked_odometry_qos_matrix(ros_node, node_processes, tmp_path):
         markers.clear()
     assert seen == {1000, 1001, 1002}, (seen, obstacles.logs())
     assert "incompatible QoS" not in obstacles.logs()
+
+
+def test_example_planner_uses_only_default_qos():
+    """examples/external_planner.py (driven in closed loop by
+    tests/test_planner_ros.py::test_external_planner_closed_loop: Path, then goal, then cmd_vel)
+    creates every publisher and subscription with rclpy's default QoS (depth 10), as a plain
+    Nav2-style planner would."""
+    import ast
+
+    from tests.ros_harness import REPO
+    tree = ast.parse((REPO / "examples" / "external_planner.py").read_text())
+    calls = [node for node in ast.walk(tree) if isinstance(node, ast.Call)
+             and isinstance(node.func, ast.Attribute)
+             and node.func.attr in ("create_publisher", "create_subscription")]
+    assert len(calls) == 4                 # plan, goal, cmd_vel publishers; odom subscription
+    for call in calls:
+        qos_arg = call.args[-1]
+        assert isinstance(qos_arg, ast.Constant) and qos_arg.value == 10, ast.dump(call)
+    assert "QoSProfile" not in (REPO / "examples" / "external_planner.py").read_text()

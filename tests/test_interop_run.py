@@ -79,10 +79,13 @@ def test_tf_in_the_bag_matches_the_odometry(run_bag):
     transforms = [tf for msg in _messages(run_bag, "/tf", TFMessage) for tf in msg.transforms]
     by_child: dict[str, dict[int, object]] = {}
     for tf in transforms:
-        assert tf.header.frame_id == "odom"
         stamp = tf.header.stamp.sec * 1_000_000_000 + tf.header.stamp.nanosec
         by_child.setdefault(tf.child_frame_id, {})[stamp] = tf
-    assert set(by_child) == {"base_link", "base_link_ground_truth"}
+        expected_parent = (tf.child_frame_id.replace("_link", "_mount")
+                           if tf.child_frame_id.startswith("wheel_") else "odom")
+        assert tf.header.frame_id == expected_parent, tf
+    assert set(by_child) == {"base_link", "base_link_ground_truth",
+                             "wheel_1_link", "wheel_2_link", "wheel_3_link"}
     from nav_msgs.msg import Odometry
     for child, topic in (("base_link", "/ballbot/odom"),
                          ("base_link_ground_truth", "/ballbot/ground_truth/odom")):
@@ -104,26 +107,61 @@ def test_tf_in_the_bag_matches_the_odometry(run_bag):
     assert "MSG: builtin_interfaces/Time" in info.schema_text
 
 
-def test_robot_description_and_tf_static_reach_a_late_subscriber(node_processes, tmp_path):
-    """The ESO node's URDF and fixed frames arrive to a subscriber that starts after them."""
+def test_robot_model_and_joint_states_in_the_bag(run_bag):
+    """Recorded by default: the latched URDF and fixed frames, and the wheel joint states."""
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import String
+    from tf2_msgs.msg import TFMessage
+
+    from ballbot_msgs_py.conversions import parse_wheel_joint_state
+    (urdf,) = _messages(run_bag, "/robot_description", String)
+    (static,) = _messages(run_bag, "/tf_static", TFMessage)
+    assert "<robot name=\"ballbot\">" in urdf.data
+    assert {tf.child_frame_id for tf in static.transforms} == {
+        "ball", "body", "wheel_1_mount", "wheel_2_mount", "wheel_3_mount"}
+    joints = [parse_wheel_joint_state(m) for m in _messages(run_bag, "/joint_states", JointState)]
+    assert len(joints) >= int(DURATION * 100)              # every ground-truth instant
+    assert np.abs(np.array([j[3] for j in joints])).max() > 0.0   # torques applied
+    qos = {t.name: t.offered_qos_profiles for t in run_bag.topics}
+    assert qos["/tf_static"][0]["durability"] == "transient_local"
+    assert qos["/robot_description"][0]["durability"] == "transient_local"
+
+
+def test_robot_description_and_joint_states_reach_a_late_subscriber(tmp_path):
+    """A viewer that joins a running run gets the URDF and the fixed frames (latched, sent long
+    before it existed) and the wheels' joint_states, whose names are the URDF's joints."""
+    import os
+    import signal
     import time
     import xml.etree.ElementTree as ET
 
     import rclpy
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import JointState
     from std_msgs.msg import String
     from tf2_msgs.msg import TFMessage
 
     from ballbot_sim.dynamics import ModelParams, wheel_directions
-    from tests.ros_harness import CONFIG, NodeProcess
-    eso = NodeProcess("ballbot_control.eso_node", [
-        "--params-file", str(CONFIG / "model.yaml"), "--params-file", str(CONFIG / "eso_node.yaml")],
-        tmp_path)
-    node_processes.append(eso)
-    time.sleep(8.0)      # the node has published both long before this subscriber exists
-    rclpy.init()
+    log = open(tmp_path / "run.log", "wb")
+    run = subprocess.Popen(
+        [sys.executable, str(REPO / "orchestrate.py"), "run",
+         str(REPO / "config" / "scenarios" / "paper_static.yaml"), "--duration", "60",
+         "--out", str(tmp_path / "out"), "--domain-id", os.environ["ROS_DOMAIN_ID"]],
+        cwd=REPO, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+    context = rclpy.Context()
+    rclpy.init(context=context)
     try:
-        node = rclpy.create_node("late_subscriber")
+        node = rclpy.create_node("late_viewer", context=context)
+        executor = rclpy.executors.SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        running = []
+        node.create_subscription(JointState, "/ballbot/ground_truth/state",
+                                 running.append, QoSProfile(depth=10))
+        deadline = time.monotonic() + 120.0
+        while time.monotonic() < deadline and len(running) < 50 and run.poll() is None:
+            executor.spin_once(timeout_sec=0.1)
+        assert len(running) >= 50, (tmp_path / "run.log").read_text()[-3000:]
+        # the run has been going for a while: now a viewer subscribes
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
         got: dict[str, object] = {}
@@ -131,23 +169,34 @@ def test_robot_description_and_tf_static_reach_a_late_subscriber(node_processes,
                                  lambda m: got.setdefault("urdf", m.data), latched)
         node.create_subscription(TFMessage, "/tf_static",
                                  lambda m: got.setdefault("static", m), latched)
+        node.create_subscription(JointState, "/joint_states",
+                                 lambda m: got.setdefault("joints", m), QoSProfile(depth=10))
         deadline = time.monotonic() + 30.0
-        while time.monotonic() < deadline and len(got) < 2:
-            rclpy.spin_once(node, timeout_sec=0.1)
-        assert len(got) == 2, eso.logs()
+        while time.monotonic() < deadline and len(got) < 3:
+            executor.spin_once(timeout_sec=0.1)
+        assert set(got) == {"urdf", "static", "joints"}, (tmp_path / "run.log").read_text()[-3000:]
         robot = ET.fromstring(got["urdf"])
         params = ModelParams()
         links = {link.get("name") for link in robot.iter("link")}
-        assert links == {"base_link", "ball", "body", "wheel_1", "wheel_2", "wheel_3"}
-        radius = [float(s.get("radius")) for s in robot.iter("sphere")]
-        assert radius == [params.r_b]                      # Table 1's ball radius
+        assert links == {"base_link", "ball", "body", *(f"wheel_{i}{suffix}" for i in (1, 2, 3)
+                                                        for suffix in ("_mount", "_link"))}
+        assert [float(s.get("radius")) for s in robot.iter("sphere")] == [params.r_b]
+        movable = {j.get("name") for j in robot.iter("joint") if j.get("type") != "fixed"}
+        assert list(got["joints"].name) == sorted(movable) == ["wheel_1", "wheel_2", "wheel_3"]
         frames = {tf.child_frame_id: tf for tf in got["static"].transforms}
-        assert set(frames) == links - {"base_link"}
         for i, (n_i, _, _) in enumerate(wheel_directions(params), start=1):
-            t = frames[f"wheel_{i}"].transform.translation
+            t = frames[f"wheel_{i}_mount"].transform.translation
             # the wheel touches the ball: its centre at r_b + r_c along the contact direction
             np.testing.assert_allclose([t.x, t.y, t.z], (params.r_b + params.r_c) * n_i,
                                        atol=1e-12)
         node.destroy_node()
     finally:
-        rclpy.try_shutdown()
+        rclpy.try_shutdown(context=context)
+        for sig, wait in ((signal.SIGINT, 20.0), (signal.SIGKILL, 5.0)):
+            if run.poll() is None:
+                os.killpg(run.pid, sig)
+                try:
+                    run.wait(wait)
+                except subprocess.TimeoutExpired:
+                    pass
+        log.close()

@@ -53,6 +53,7 @@ def _write_bag(path, scenario):
             ("/ballbot/ground_truth/state", "sensor_msgs/msg/JointState"),
             ("/ballbot/estimate", "sensor_msgs/msg/JointState"),
             ("/ballbot/wheel_torque_cmd", "sensor_msgs/msg/JointState"),
+            ("/joint_states", "sensor_msgs/msg/JointState"),
             ("/ballbot/obstacles", "visualization_msgs/msg/MarkerArray"),
             ("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray"))}
         writer.write(conns["/ballbot/scenario"], 0, serialize_message(String(data=SCENARIO)))
@@ -61,9 +62,11 @@ def _write_bag(path, scenario):
         pos, vel, rad = scenario.obstacle_arrays()
         for k, ns in enumerate(stamps):
             q = [ref[k, 0], ref[k, 1] + y_off[k], phi_x[k], 0.0, 0.0]
-            gt = _stamp(JointState(name=list("abcde"), position=q, velocity=[0.0] * 5,
-                                   effort=[1.0, -1.0, 0.5]), ns)
+            gt = _stamp(JointState(name=list("abcde"), position=q, velocity=[0.0] * 5), ns)
             writer.write(conns["/ballbot/ground_truth/state"], int(ns), serialize_message(gt))
+            wheels = _stamp(JointState(name=["wheel_1", "wheel_2", "wheel_3"], position=[0.0] * 3,
+                                       velocity=[0.0] * 3, effort=[1.0, -1.0, 0.5]), ns)
+            writer.write(conns["/joint_states"], int(ns), serialize_message(wheels))
             est = _stamp(JointState(position=[q[0], q[1], q[2] + math.radians(0.5), 0.0, 0.0],
                                     velocity=[0.0] * 5, effort=[0.0] * 5), ns)
             writer.write(conns["/ballbot/estimate"], int(ns), serialize_message(est))
@@ -93,6 +96,9 @@ def test_report_figures_and_metrics_from_the_bag_alone(tmp_path):
     for name in ("trajectory", "xy_time", "cbf", "euler", "torques", "solve_time"):
         png = out / f"{name}.png"
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
+    from ballbot_msgs_py.analysis.run_data import read_run
+    wheels = read_run(bag).wheels[""]                  # the applied torques: joint_states
+    np.testing.assert_array_equal(wheels.effort, np.tile([1.0, -1.0, 0.5], (len(t), 1)))
     s = json.loads((out / "summary.json").read_text())
     assert s["scenario"] == "synthetic" and s["sim_time_s"] == pytest.approx(5.0)
     assert s["final_error_m"] == pytest.approx(0.02, abs=1e-9)

@@ -51,6 +51,7 @@ class Controller:
         self.node = rclpy.create_node(f"test_controller_{id(self)}")
         self.policy, self.chaos = policy, chaos
         self.gt: dict[str, list[bytes]] = {ns: [] for ns in namespaces}
+        self.joints: dict[str, list[bytes]] = {ns: [] for ns in namespaces}
         self.measurement_stamps: dict[str, list[int]] = {ns: [] for ns in namespaces}
         self.diagnostics: list[dict[str, str]] = []
         self.pubs = {}
@@ -63,6 +64,8 @@ class Controller:
                                           lambda m, ns=ns: self._on_measurement(ns, m), STREAM)
             self.node.create_subscription(JointState, pre + "ballbot/ground_truth/state",
                                           self.gt[ns].append, STREAM, raw=True)
+            self.node.create_subscription(JointState, pre + "joint_states",
+                                          self.joints[ns].append, STREAM, raw=True)
         self.node.create_subscription(
             DiagnosticArray, "/diagnostics",
             lambda m: self.diagnostics.append(cv.diagnostic_values(m.status[0])), DIAGNOSTICS)
@@ -97,8 +100,13 @@ class Controller:
         return proc.popen.returncode
 
     def states(self, ns: str = "") -> list[tuple[int, np.ndarray, np.ndarray, np.ndarray]]:
-        return [cv.parse_state(deserialize_message(b, JointState), effort_size=3)
+        return [cv.parse_state(deserialize_message(b, JointState), effort_size=0)
                 for b in self.gt[ns]]
+
+    def wheels(self, ns: str = "") -> list[tuple[int, np.ndarray, np.ndarray, np.ndarray]]:
+        """``joint_states``: (stamp, wheel angle, speed, applied torque) of each message."""
+        return [cv.parse_wheel_joint_state(deserialize_message(b, JointState))
+                for b in self.joints[ns]]
 
     def close(self) -> None:
         self.executor.shutdown()
@@ -130,7 +138,20 @@ def test_zero_command_falls_and_run_ends_cleanly(tmp_path):
     assert stamps == list(range(0, 1_500_000_001, 10_000_000))  # every ground-truth instant
     assert tilt_deg(states[0][1]) == pytest.approx(math.degrees(0.035), abs=1e-9)
     assert max(tilt_deg(s[1]) for s in states) > 30.0
-    assert all(np.array_equal(s[3], np.zeros(3)) for s in states)
+    wheels = ctl.wheels()
+    assert [w[0] for w in wheels] == stamps                    # joint_states beside the truth
+    assert all(np.array_equal(w[3], np.zeros(3)) for w in wheels)  # zero torque applied
+    # the wheel speeds are the dynamics' wheel Jacobian on the true state (independent model
+    # build), and the angles their integral
+    from ballbot_sim.dynamics import BallbotModel
+    model = BallbotModel()
+    for s, w in zip(states[::20], wheels[::20]):
+        np.testing.assert_allclose(w[2], model.wheel_speeds(np.concatenate([s[1], s[2]])),
+                                   atol=1e-9)
+    speeds = np.array([w[2] for w in wheels])
+    angles = np.array([w[1] for w in wheels])
+    np.testing.assert_allclose(angles[-1], np.trapezoid(speeds, dx=0.01, axis=0), atol=1e-9)
+    assert np.abs(angles[-1]).max() > 0.1                      # the falling body spun the wheels
     assert ctl.diagnostics and ctl.diagnostics[-1]["state"] == "finished"
     assert ctl.diagnostics[-1]["sim_time"] == "1.5"
 

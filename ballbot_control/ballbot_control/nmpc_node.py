@@ -50,7 +50,7 @@ from ballbot_msgs_py.config import require
 from ballbot_msgs_py.conversions import (MessageError, diagnostic_array, diagnostic_status,
                                          parse_state, path_msg, torque_cmd_msg)
 from ballbot_msgs_py.node_runtime import run_node
-from ballbot_msgs_py.qos import DIAGNOSTICS, STREAM, subscribe
+from ballbot_msgs_py.qos import DIAGNOSTICS, STREAM, qos_watch, subscribe
 from ballbot_msgs_py.stamps import NS_PER_S, to_ns
 from ballbot_sim.dynamics import BallbotModel, ModelParams
 
@@ -377,6 +377,8 @@ class NmpcNode(Node):
                        "qp_backup_solves": getattr(self.controller.solver, "backup_solves", 0),
                        "stamp_ns": stamp_ns})
         values.update(self.reference.diagnostic_values())
+        # publishers refused by DDS on any input (each (topic, policy) also logged once)
+        values["incompatible_qos_events"] = qos_watch(self).total
         self._slack_period_max = 0.0
         level = "OK" if r.success and self._fallback_kind == "none" else "WARN"
         if r.slack_max > 1e-6 and math.isfinite(r.slack_max):

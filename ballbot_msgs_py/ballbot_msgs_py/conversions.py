@@ -81,8 +81,8 @@ def joint_state(stamp_ns: int, names: Sequence[str], position: Any = None, veloc
                 effort: Any = None, frame_id: str = "") -> JointState:
     """Build a JointState; each of position/velocity/effort is None (empty) or an array.
 
-    Sizes are not forced to ``len(names)``: the ground-truth state carries 3 wheel torques in
-    ``effort`` next to 5 coordinates (see ARCHITECTURE.md).
+    JointState requires each non-empty field to have one value per name; the builders below
+    keep to that (the wheel torques travel on their own JointState, ``joint_states``).
     """
     msg = JointState()
     msg.header.stamp = ns_to_stamp(stamp_ns)
@@ -140,17 +140,29 @@ def parse_measurement(msg: JointState) -> tuple[int, np.ndarray]:
     return stamp, q
 
 
-def state_msg(stamp_ns: int, q: Any, q_dot: Any, effort: Any) -> JointState:
-    """Estimate (effort = q_hat_3, (5,)) or ground truth (effort = wheel torques, (3,))."""
+def state_msg(stamp_ns: int, q: Any, q_dot: Any, effort: Any = None) -> JointState:
+    """Estimate (effort = q_hat_3, (5,)) or ground truth (no effort: None)."""
     return joint_state(stamp_ns, COORDINATE_NAMES, position=_check(q, 5, "q"),
-                       velocity=_check(q_dot, 5, "q_dot"), effort=effort)
+                       velocity=_check(q_dot, 5, "q_dot"),
+                       effort=None if effort is None else _check(effort, 5, "effort"))
+
+
+def wheel_joint_state(stamp_ns: int, angle: Any, speed: Any, torque: Any) -> JointState:
+    """``joint_states``: wheel_1..3 angle [rad], speed [rad/s], applied torque [N m], (3,) each."""
+    return joint_state(stamp_ns, WHEEL_NAMES, position=_check(angle, 3, "angle"),
+                       velocity=_check(speed, 3, "speed"), effort=_check(torque, 3, "torque"))
+
+
+def parse_wheel_joint_state(msg: JointState) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
+    """``joint_states`` -> (stamp_ns, angle (3,), speed (3,), torque (3,))."""
+    return parse_joint_state(msg, WHEEL_NAMES, position=3, velocity=3, effort=3)
 
 
 def parse_state(msg: JointState, effort_size: int = 5
                 ) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
     """State JointState -> (stamp_ns, q (5,), q_dot (5,), effort (effort_size,)).
 
-    Use ``effort_size=5`` for ``ballbot/estimate`` and 3 for ``ballbot/ground_truth/state``.
+    Use ``effort_size=5`` for ``ballbot/estimate`` and 0 for ``ballbot/ground_truth/state``.
     """
     return parse_joint_state(msg, COORDINATE_NAMES, position=5, velocity=5, effort=effort_size)
 

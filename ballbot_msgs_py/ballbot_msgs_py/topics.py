@@ -10,6 +10,7 @@ topic                                     type                            publis
 ``ballbot/measurement``                   sensor_msgs/JointState          sim_node
 ``ballbot/ground_truth/odom``             nav_msgs/Odometry               sim_node
 ``ballbot/ground_truth/state``            sensor_msgs/JointState          sim_node
+``joint_states``                          sensor_msgs/JointState          sim_node
 ``ballbot/wheel_torque_cmd``              sensor_msgs/JointState          nmpc_node
 ``ballbot/estimate``                      sensor_msgs/JointState          eso_node
 ``ballbot/odom``                          nav_msgs/Odometry               eso_node
@@ -43,6 +44,8 @@ CMD_VEL = "ballbot/cmd_vel"
 TF = "tf"
 TF_STATIC = "tf_static"
 ROBOT_DESCRIPTION = "robot_description"
+#: the omniwheels' angle, speed and applied torque, named as the URDF's wheel joints
+JOINT_STATES = "joint_states"
 
 ODOM_FRAME = "odom"
 BASE_FRAME = "base_link"

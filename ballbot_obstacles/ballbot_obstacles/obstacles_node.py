@@ -234,7 +234,8 @@ class ObstaclesNode(Node):
         values = {"obstacles": self._n_obstacles, "published": self._published,
                   "resent": self._resent, "dropped_odometry": self._dropped_odom,
                   "last_stamp_ns": stamp_ns, "max_broadcast_ms": f"{1e3 * self._encode_s_max:.3f}",
-                  "templates_built": self.encoder.templates_built}
+                  "templates_built": self.encoder.templates_built,
+                  "incompatible_qos_events": qos.qos_watch(self).total}
         status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
         diag = DiagnosticArray()
         set_stamp(diag.header.stamp, stamp_ns)

@@ -4,9 +4,11 @@ One source for the geometry: :class:`~ballbot_sim.dynamics.ModelParams` (``confi
 and the omniwheel layout of :mod:`ballbot_sim.dynamics` (zenith ``alpha``, azimuths 0, 120,
 240 deg, contact direction ``n_i``, axle ``m_i``). Links: ``base_link`` (the body frame at the
 ball centre), ``ball`` (sphere of radius r_b at the origin: it looks the same whatever the tilt),
-``body`` (a cylinder up to the COM height l), ``wheel_1..3`` (cylinders of radius r_c whose
-centres sit at (r_b + r_c) n_i, axes along m_i). Every joint is fixed, so ``/tf_static``
-carries all of them and the body tilts on the ball through ``/tf`` odom -> base_link.
+``body`` (a cylinder up to the COM height l), ``wheel_i_mount`` (fixed, at (r_b + r_c) n_i, z
+along the axle m_i) and ``wheel_i_link`` (a cylinder of radius r_c) on the continuous joint
+``wheel_i`` (the names of ``joint_states`` and of the torque command). The fixed joints go on
+``/tf_static``; the wheel joints' transforms (their angle) on ``/tf`` with ``joint_states``; the
+body tilts on the ball through ``/tf`` odom -> base_link.
 """
 
 from __future__ import annotations
@@ -29,8 +31,13 @@ def fixed_frames(params: ModelParams) -> list[tuple[str, np.ndarray, np.ndarray]
     for i, (n_i, _, m_i) in enumerate(wheel_directions(params), start=1):
         # the wheel's z axis along its axle m_i (a URDF cylinder's axis is its z)
         rot, _ = Rotation.align_vectors([m_i], [[0.0, 0.0, 1.0]])
-        frames.append((f"wheel_{i}", (params.r_b + params.r_c) * n_i, rot.as_quat()))
+        frames.append((f"wheel_{i}_mount", (params.r_b + params.r_c) * n_i, rot.as_quat()))
     return frames
+
+
+def wheel_quaternion(angle: float) -> tuple[float, float, float, float]:
+    """(x, y, z, w) of wheel_i_link in wheel_i_mount at wheel angle ``angle`` [rad] (about z)."""
+    return 0.0, 0.0, math.sin(angle / 2.0), math.cos(angle / 2.0)
 
 
 def urdf(params: ModelParams) -> str:
@@ -38,12 +45,20 @@ def urdf(params: ModelParams) -> str:
     shapes = {"ball": f'<sphere radius="{params.r_b:g}"/>',
               "body": f'<cylinder radius="{BODY_RADIUS:g}" length="{params.l:g}"/>'}
     lines = ['<?xml version="1.0"?>', '<robot name="ballbot">', '  <link name="base_link"/>']
+    wheel = f'<cylinder radius="{params.r_c:g}" length="{WHEEL_WIDTH:g}"/>'
     for child, xyz, quat in fixed_frames(params):
-        shape = shapes.get(child, f'<cylinder radius="{params.r_c:g}" length="{WHEEL_WIDTH:g}"/>')
         rpy = Rotation.from_quat(quat).as_euler("xyz")
-        lines += [f'  <link name="{child}"><visual><geometry>{shape}</geometry></visual></link>',
+        visual = (f"<visual><geometry>{shapes[child]}</geometry></visual>" if child in shapes
+                  else "")
+        lines += [f'  <link name="{child}">{visual}</link>',
                   f'  <joint name="{child}_joint" type="fixed"><parent link="base_link"/>'
                   f'<child link="{child}"/><origin xyz="{" ".join(f"{v:.6g}" for v in xyz)}" '
                   f'rpy="{" ".join(f"{v:.6g}" for v in rpy)}"/></joint>']
+        if child.endswith("_mount"):
+            name = child[:-len("_mount")]
+            lines += [f'  <link name="{name}_link"><visual><geometry>{wheel}</geometry>'
+                      '</visual></link>',
+                      f'  <joint name="{name}" type="continuous"><parent link="{child}"/>'
+                      f'<child link="{name}_link"/><axis xyz="0 0 1"/></joint>']
     lines.append("</robot>")
     return "\n".join(lines) + "\n"

@@ -28,8 +28,13 @@ message's definition), covariances all zero: the ground truth is the plant's own
 to float64 (docs/TF.md; a consumer reading zeros as "unknown", as sensor_msgs/Imu's convention
 does, loses nothing: this topic is for comparison, not for fusion).
 
-``ground_truth/state``: position q, velocity q_dot, effort = the saturated wheel torques applied
-over the interval ending at the stamp (zero at t = 0), the pairing convention of the ESO.
+``ground_truth/state``: position q, velocity q_dot (5 names, 5 values each, no effort: JointState
+wants one value per name). ``joint_states`` (the robot's wheel joints, as the URDF of
+:mod:`ballbot_sim.robot_model` names them, wheel_1..3): angle [rad] (the true wheel speeds
+integrated by the trapezoid rule at the ground-truth rate, from 0 at t = 0), speed psi_dot [rad/s]
+and effort = the saturated wheel torques applied over the interval ending at the stamp (zero at
+t = 0), the pairing convention of the ESO. The wheels' transforms (wheel_i_mount -> wheel_i_link
+at that angle) go on ``tf`` with them, as robot_state_publisher would send them.
 
 With ``duration`` > 0 the run ends at that sim time: the sim publishes the final measurement,
 ground truth and a diagnostics status "finished", and exits 0.
@@ -49,6 +54,7 @@ from rosgraph_msgs.msg import Clock
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import JointState
 from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import TransformStamped
 from tf2_msgs.msg import TFMessage
 
 from ballbot_msgs_py import conversions as cv
@@ -56,6 +62,8 @@ from ballbot_msgs_py import topics
 from ballbot_msgs_py.node_runtime import run_node
 from ballbot_msgs_py.qos import CLOCK, DIAGNOSTICS, STREAM, TF, subscribe
 from ballbot_sim.errors import EXIT_SIM_ERROR, SimError
+from ballbot_sim.dynamics import BallbotModel
+from ballbot_sim.robot_model import wheel_quaternion
 from ballbot_sim.sim_core import SimConfig, SimCore
 
 NODE_NAME = "sim_node"
@@ -81,7 +89,12 @@ class SimNode(Node):
         self._clock_pub = self.create_publisher(Clock, topics.CLOCK, CLOCK)
         self._diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, DIAGNOSTICS)
         self._meas_pubs, self._gt_state_pubs, self._gt_odom_pubs = [], [], []
-        self._gt_tf_pubs = []
+        self._gt_tf_pubs, self._joint_pubs = [], []
+        # the wheel speeds of the true state (the dynamics' wheel Jacobian), integrated to angles
+        self._model = BallbotModel(config.model)
+        self._wheel_angle = np.zeros((self.core.n_robots, 3))
+        self._wheel_speed: np.ndarray | None = None
+        self._wheel_t_ns = 0
         self._cmd_topics = []
         for i, ns in enumerate(config.robot_namespaces):
             self._meas_pubs.append(self.create_publisher(
@@ -92,6 +105,8 @@ class SimNode(Node):
                 Odometry, _topic(ns, topics.GROUND_TRUTH_ODOM), STREAM))
             # odom -> base_link_ground_truth, beside the estimate's base_link in a viewer
             self._gt_tf_pubs.append(self.create_publisher(TFMessage, _topic(ns, topics.TF), TF))
+            self._joint_pubs.append(self.create_publisher(
+                JointState, _topic(ns, topics.JOINT_STATES), STREAM))
             cmd_topic = _topic(ns, topics.WHEEL_TORQUE_CMD)
             subscribe(self, JointState, cmd_topic,
                       lambda msg, i=i: self._on_command(i, msg), STREAM)
@@ -155,9 +170,12 @@ class SimNode(Node):
         for i, pub in enumerate(self._meas_pubs):
             pub.publish(cv.measurement_msg(t_ns, states[i, :5]))
         if self.core.is_ground_truth_instant(t_ns):
+            self._advance_wheels(t_ns, states)
             for i in range(self.core.n_robots):
                 x = states[i]
-                self._gt_state_pubs[i].publish(cv.state_msg(t_ns, x[:5], x[5:], self.core.u[i]))
+                self._gt_state_pubs[i].publish(cv.state_msg(t_ns, x[:5], x[5:]))
+                self._joint_pubs[i].publish(cv.wheel_joint_state(
+                    t_ns, self._wheel_angle[i], self._wheel_speed[i], self.core.u[i]))
                 # only when someone listens (a recorder, RViz): it is on the lockstep path
                 want_tf = self._gt_tf_pubs[i].get_subscription_count() > 0
                 if want_tf or self._gt_odom_pubs[i].get_subscription_count() > 0:
@@ -165,10 +183,30 @@ class SimNode(Node):
                     self._gt_odom_pubs[i].publish(odom)
                     if want_tf:
                         self._gt_tf_pubs[i].publish(TFMessage(transforms=[
-                            cv.odometry_transform(odom, topics.GROUND_TRUTH_FRAME)]))
+                            cv.odometry_transform(odom, topics.GROUND_TRUTH_FRAME),
+                            *self._wheel_transforms(odom.header.stamp, i)]))
         if t_ns > 0 and self.core.is_diagnostics_instant(t_ns):
             self._publish_diagnostics("running")
         self._last_send_wall = time.monotonic()
+
+    def _advance_wheels(self, t_ns: int, states: np.ndarray) -> None:
+        """Wheel speeds of ``states`` at ``t_ns``; angles integrated from the previous instant."""
+        speed = np.array([self._model.wheel_speeds(x) for x in states])
+        if self._wheel_speed is not None and t_ns > self._wheel_t_ns:
+            dt = (t_ns - self._wheel_t_ns) / 1e9
+            self._wheel_angle += 0.5 * dt * (speed + self._wheel_speed)
+        if self._wheel_speed is None or t_ns > self._wheel_t_ns:
+            self._wheel_speed, self._wheel_t_ns = speed, t_ns
+
+    def _wheel_transforms(self, stamp, robot: int) -> list[TransformStamped]:
+        out = []
+        for k, angle in enumerate(self._wheel_angle[robot], start=1):
+            tf = TransformStamped(child_frame_id=f"wheel_{k}_link")
+            tf.header.stamp, tf.header.frame_id = stamp, f"wheel_{k}_mount"
+            r = tf.transform.rotation
+            r.x, r.y, r.z, r.w = wheel_quaternion(float(angle))
+            out.append(tf)
+        return out
 
     def _publish_diagnostics(self, state: str, level: str = "OK") -> None:
         core = self.core
@@ -297,7 +335,8 @@ class SimNode(Node):
                 timer.cancel()
         # let reliable subscribers acknowledge the last messages (bounded: 1 wall s in all)
         deadline = time.monotonic() + 1.0
-        for pub in [self._diag_pub, *self._gt_state_pubs, *self._gt_odom_pubs, *self._meas_pubs,
+        for pub in [self._diag_pub, *self._gt_state_pubs, *self._joint_pubs, *self._gt_odom_pubs,
+                    *self._meas_pubs,
                     self._clock_pub]:
             left = max(deadline - time.monotonic(), 0.0)
             pub.wait_for_all_acked(rclpy.duration.Duration(nanoseconds=int(left * 1e9)))

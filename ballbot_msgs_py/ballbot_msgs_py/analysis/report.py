@@ -251,12 +251,13 @@ def fig_euler(plt, path, truth, est, title):
     plt.close(fig)
 
 
-def fig_torques(plt, path, truth, cmd, title):
+def fig_torques(plt, path, wheels, cmd, title):
+    """Applied wheel torques (``joint_states`` effort) and the commanded ones."""
     fig, ax = plt.subplots(figsize=(7, 3.8))
     colors = ("tab:blue", "tab:orange", "tab:green")
-    if truth.t.size and truth.effort.shape[1] == 3:
+    if wheels.t.size and wheels.effort.shape[1] == 3:
         for k in range(3):
-            ax.plot(truth.t, truth.effort[:, k], color=colors[k], lw=1.2,
+            ax.plot(wheels.t, wheels.effort[:, k], color=colors[k], lw=1.2,
                     label=f"tau_{k + 1} applied")
     if cmd is not None and cmd.t.size and cmd.effort.shape[1] == 3:
         for k in range(3):
@@ -338,7 +339,8 @@ def make_report(bag: str, scenario_path: str | None, out: str, animate: bool = F
             "xy_time": lambda p: fig_xy_time(plt, p, truth, ref, title),
             "cbf": lambda p: fig_cbf(plt, p, cbf_values(truth, tracks, spec.radius), title),
             "euler": lambda p: fig_euler(plt, p, truth, data.estimate.get(ns), title),
-            "torques": lambda p: fig_torques(plt, p, truth, data.commands.get(ns), title),
+            "torques": lambda p: fig_torques(plt, p, data.wheels.get(ns, empty),
+                                             data.commands.get(ns), title),
             "solve_time": lambda p: fig_solve(plt, p, *solve_series(data.diagnostics, ns),
                                               title),
         }

@@ -87,6 +87,8 @@ class RunData:
     truth: dict = dataclasses.field(default_factory=dict)          # ns -> Series
     estimate: dict = dataclasses.field(default_factory=dict)       # ns -> Series
     commands: dict = dataclasses.field(default_factory=dict)       # ns -> Series (effort)
+    # ns -> Series of joint_states: wheel angle, speed, applied torque (3 columns each)
+    wheels: dict = dataclasses.field(default_factory=dict)
     plans: dict = dataclasses.field(default_factory=dict)          # ns -> PathReference
     obstacles: dict = dataclasses.field(default_factory=dict)      # ns -> [(stamp_ns, [ObstacleEstimate])]
     diagnostics: list = dataclasses.field(default_factory=list)    # (stamp_ns, name, {k: v})
@@ -137,7 +139,8 @@ def read_run(path: str | Path) -> RunData:
     from ballbot_msgs_py.obstacle_markers import decode
 
     data = RunData()
-    joint = {topics.GROUND_TRUTH_STATE: {}, topics.ESTIMATE: {}, topics.WHEEL_TORQUE_CMD: {}}
+    joint = {topics.GROUND_TRUTH_STATE: {}, topics.ESTIMATE: {}, topics.WHEEL_TORQUE_CMD: {},
+             topics.JOINT_STATES: {}}
     truth_times: list[tuple[int, int]] = []     # (stamp, publish time) of each ground truth [ns]
     for file in mcap_files(path):
         try:
@@ -190,7 +193,8 @@ def read_run(path: str | Path) -> RunData:
             raise BagError(f"{file}: cannot read bag: {exc.__class__.__name__}: {exc}") from None
     for suffix, attr, width in ((topics.GROUND_TRUTH_STATE, "truth", 5),
                                 (topics.ESTIMATE, "estimate", 5),
-                                (topics.WHEEL_TORQUE_CMD, "commands", 0)):
+                                (topics.WHEEL_TORQUE_CMD, "commands", 0),
+                                (topics.JOINT_STATES, "wheels", 3)):
         setattr(data, attr, {ns: _series(rows, width) for ns, rows in joint[suffix].items()})
     if truth_times:
         stamps, logged = zip(*truth_times)

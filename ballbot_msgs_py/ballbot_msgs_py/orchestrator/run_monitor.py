@@ -219,8 +219,9 @@ class RunMonitor(Node):
                 (topics.ESTIMATE, JointState), (topics.ODOM, Odometry),
                 (topics.OBSTACLES, MarkerArray), (topics.PREDICTED_PATH, Path))]
         from tf2_msgs.msg import TFMessage
-        kinds += [(robot_topic(spec.namespace, topics.TF), TFMessage)
-                  for spec in self.scenario.robot_specs]
+        for spec in self.scenario.robot_specs:
+            kinds += [(robot_topic(spec.namespace, topics.TF), TFMessage),
+                      (robot_topic(spec.namespace, topics.JOINT_STATES), JointState)]
         self._announced = [self.create_publisher(cls, name, ANNOUNCE) for name, cls in kinds]
         return [name for name, _ in kinds]
 
