@@ -21,9 +21,10 @@ pytestmark = pytest.mark.slow
 
 SMOKE = REPO / "config" / "campaigns" / "smoke.yaml"
 ORCH = [sys.executable, str(REPO / "orchestrate.py")]
-#: campaign runs take domains of their own (BALLBOT_CAMPAIGN_DOMAIN_BASE, 8 of them)
-DOMAINS = ["--domain-base", os.environ.get("BALLBOT_CAMPAIGN_DOMAIN_BASE", "150"),
-           "--domain-count", "8"]
+#: every run leases a free domain of its own: of BALLBOT_CAMPAIGN_DOMAIN_BASE.. +7 when set (a
+#: shared machine), else of `ballbot run`'s default range
+DOMAINS = (["--domain-base", os.environ["BALLBOT_CAMPAIGN_DOMAIN_BASE"], "--domain-count", "8"]
+           if os.environ.get("BALLBOT_CAMPAIGN_DOMAIN_BASE") else [])
 
 
 def _campaign(out: Path, *extra: str, timeout: float = 600.0) -> subprocess.CompletedProcess:

@@ -23,9 +23,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 BAGS = ("none", "failed", "all")
-DEFAULT_DOMAIN_BASE = 100
 DEFAULT_DOMAIN_COUNT = 32
-MAX_DOMAIN = 232
 
 
 def default_jobs() -> int:
@@ -54,15 +52,10 @@ def campaign_parser(prog: str = "campaign") -> argparse.ArgumentParser:
     p.add_argument("--bags", choices=BAGS, default="none",
                    help="record a bag per run: none, failed (kept for runs without success), all")
     p.add_argument("--domain-base", type=int, metavar="N",
-                   default=int(os.environ.get("BALLBOT_CAMPAIGN_DOMAIN_BASE",
-                                              DEFAULT_DOMAIN_BASE)),
-                   help="first ROS_DOMAIN_ID of the runs (default $BALLBOT_CAMPAIGN_DOMAIN_BASE "
-                   f"or {DEFAULT_DOMAIN_BASE})")
-    p.add_argument("--domain-count", type=int, metavar="N",
-                   default=int(os.environ.get("BALLBOT_CAMPAIGN_DOMAIN_COUNT",
-                                              DEFAULT_DOMAIN_COUNT)),
-                   help="size of the domain range; concurrent runs per host are at most this "
-                   f"(default $BALLBOT_CAMPAIGN_DOMAIN_COUNT or {DEFAULT_DOMAIN_COUNT})")
+                   help="each run leases a free ROS_DOMAIN_ID of N..N+COUNT-1 on its host "
+                   "(default: the range of `ballbot run`: 1..101 or $BALLBOT_DOMAIN_RANGE)")
+    p.add_argument("--domain-count", type=int, metavar="COUNT", default=DEFAULT_DOMAIN_COUNT,
+                   help=f"size of the --domain-base range (default {DEFAULT_DOMAIN_COUNT})")
     p.add_argument("--dry-run", action="store_true",
                    help="write the scenario and params files of every run, run nothing")
     return p
@@ -80,6 +73,7 @@ def campaign_main(argv: Sequence[str] | None = None, prog: str = "campaign") -> 
     from ballbot_msgs_py.campaign.generator import GenerationError
     from ballbot_msgs_py.campaign.spec import load_spec
     from ballbot_msgs_py.errors import BallbotError
+    from ballbot_msgs_py.orchestrator.domains import MAX_DOMAIN_ID
     from ballbot_msgs_py.resources import config_dir
 
     jobs = default_jobs() if args.jobs is None else args.jobs
@@ -90,11 +84,13 @@ def campaign_main(argv: Sequence[str] | None = None, prog: str = "campaign") -> 
             raise ValueError(f"--runs: must be >= 0, got {args.runs}")
         if args.seed is not None and args.seed < 0:
             raise ValueError(f"--seed: must be >= 0, got {args.seed}")
-        if args.domain_count < 1 or not 0 <= args.domain_base <= MAX_DOMAIN - args.domain_count + 1:
-            raise ValueError(f"--domain-base/--domain-count: domains {args.domain_base}.."
-                             f"{args.domain_base + args.domain_count - 1} must lie in 0..{MAX_DOMAIN}")
-        if args.scheduler is None and jobs > args.domain_count:
-            raise ValueError(f"--jobs {jobs} exceeds --domain-count {args.domain_count}")
+        if args.domain_base is not None:
+            high = args.domain_base + args.domain_count - 1
+            if args.domain_count < 1 or not 0 <= args.domain_base <= high <= MAX_DOMAIN_ID:
+                raise ValueError(f"--domain-base/--domain-count: domains {args.domain_base}.."
+                                 f"{high} must lie in 0..{MAX_DOMAIN_ID}")
+            if args.scheduler is None and jobs > args.domain_count:
+                raise ValueError(f"--jobs {jobs} exceeds --domain-count {args.domain_count}")
         spec = load_spec(args.spec)
         if args.seed is not None:
             spec = dataclasses.replace(spec, seed=args.seed)

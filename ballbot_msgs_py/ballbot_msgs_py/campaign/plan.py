@@ -46,7 +46,7 @@ def _yaml(header: str, data: Mapping) -> str:
 
 
 def plan_runs(spec: CampaignSpec, out_dir: str | Path, model_file: str | Path,
-              runs_per_class: int | None = None, bags: str = "none", domain_base: int = 100,
+              runs_per_class: int | None = None, bags: str = "none", domain_base: int | None = None,
               domain_count: int = 32, token: str = "") -> list[RunTask]:
     """Every run of the campaign, in execution order.
 

@@ -1,13 +1,15 @@
-"""Execute one campaign run: ``ballbot run SCENARIO --out RUN_DIR --domain-id D`` as a subprocess.
+"""Execute one campaign run: ``ballbot run SCENARIO --out RUN_DIR`` as a subprocess.
 
 This is what a local pool thread or a Dask worker calls (:func:`execute`): it needs nothing but
 the task (a picklable dataclass with the scenario's text) and this repository installed. It never
 raises: a crash, a timeout or a node failure becomes the result's ``status`` and ``reason``.
 
-ROS isolation: each run holds one ``ROS_DOMAIN_ID`` of ``[domain_base, domain_base + count)``
-for its whole life, leased through a lock file per domain (``flock``; the kernel drops it when
-the holder dies), so concurrent runs on one host - from one campaign or from several, from a
-local pool or from Dask workers - never share a domain. Discovery is localhost only.
+ROS isolation: ``ballbot run`` leases a free ``ROS_DOMAIN_ID`` for its whole life
+(:mod:`ballbot_msgs_py.orchestrator.domains`: a lock file per domain and host, and no DDS
+participant already there), here from ``[domain_base, domain_base + count)`` through
+``$BALLBOT_DOMAIN_RANGE`` (or ``ballbot run``'s default range), so concurrent runs on one host -
+from one campaign or several, from a local pool or from Dask workers - never share a domain.
+Discovery is localhost only.
 
 Stopping: the run's process gets SIGTERM when the thread that started it dies
 (``PR_SET_PDEATHSIG``), and ``ballbot run`` answers SIGINT and SIGTERM by stopping its nodes, so
@@ -20,7 +22,6 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import dataclasses
-import fcntl
 import json
 import os
 import shlex
@@ -34,12 +35,15 @@ import time
 from pathlib import Path
 
 from ballbot_msgs_py.campaign.results import row_from_summary
+from ballbot_msgs_py.orchestrator.domains import RANGE_ENV
+from ballbot_msgs_py.orchestrator.run_command import DOMAIN_ENV
 
 #: Campaign tokens whose runs must stop (set by :func:`request_stop`, e.g. on Ctrl-C).
 _STOPPED: set[str] = set()
 _STOPPED_LOCK = threading.Lock()
 STOP_GRACE_S = 20.0          # after SIGINT, for the run to stop its nodes and write its summary
 PR_SET_PDEATHSIG = 1
+DOMAIN_RETRY_S = 1.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -51,7 +55,7 @@ class RunTask:
     run_id, class_name, variant : str
         Identity of the run (the run's directory is ``run_dir``).
     order : int
-        Position of the run in the campaign; the preferred domain is ``order % domain_count``.
+        Position of the run in the campaign.
     seed : int
         The scenario's seed (reported).
     run_dir : str
@@ -63,8 +67,8 @@ class RunTask:
         Wall time after which the run is stopped and recorded as ``timeout``.
     bags : str
         none | failed | all.
-    domain_base, domain_count : int
-        The ROS domain range of the campaign.
+    domain_base, domain_count : int or None, int
+        The ROS domain range of the campaign (None: ``ballbot run``'s default range).
     token : str
         The campaign's token for :func:`request_stop`.
     blocked : bool
@@ -83,7 +87,7 @@ class RunTask:
     params_text: str
     timeout_s: float
     bags: str = "none"
-    domain_base: int = 100
+    domain_base: int | None = None
     domain_count: int = 32
     token: str = ""
     blocked: bool = False
@@ -102,39 +106,6 @@ def _stopped(token: str) -> bool:
         return token in _STOPPED
 
 
-def lock_dir() -> Path:
-    """Where the per-domain lock files live (per user, per host)."""
-    base = os.environ.get("XDG_RUNTIME_DIR") or tempfile.gettempdir()
-    path = Path(base) / f"ballbot-campaign-domains-{os.getuid()}"
-    path.mkdir(parents=True, exist_ok=True)
-    return path
-
-
-@contextlib.contextmanager
-def domain_lease(base: int, count: int, preferred: int, token: str = "", poll_s: float = 0.2):
-    """Hold one free domain of ``[base, base + count)``, trying ``base + preferred % count`` first.
-
-    Yields the domain id, or None when the campaign was stopped while waiting.
-    """
-    order = [base + (preferred + k) % count for k in range(count)]
-    folder = lock_dir()
-    while not _stopped(token):
-        for domain in order:
-            fd = os.open(folder / f"domain-{domain}.lock", os.O_CREAT | os.O_RDWR, 0o600)
-            try:
-                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except BlockingIOError:
-                os.close(fd)
-                continue
-            try:
-                yield domain
-            finally:
-                os.close(fd)           # releases the lock
-            return
-        time.sleep(poll_s)
-    yield None
-
-
 def _die_with_parent() -> None:
     """In the child before exec: SIGTERM when the starting thread dies (Linux)."""
     try:
@@ -143,16 +114,29 @@ def _die_with_parent() -> None:
         pass
 
 
-def run_command(task: RunTask, run_dir: Path, domain: int) -> list[str]:
-    """The ``ballbot run`` command line of a task."""
+def run_command(task: RunTask, run_dir: Path) -> list[str]:
+    """The ``ballbot run`` command line of a task (it picks a free domain itself)."""
     argv = [sys.executable, "-m", "ballbot_msgs_py.orchestrator.main", "run",
-            str(run_dir / "scenario.yaml"), "--out", str(run_dir), "--domain-id", str(domain),
+            str(run_dir / "scenario.yaml"), "--out", str(run_dir),
             "--discovery-range", "LOCALHOST", "--quiet"]
     if task.params_text:
         argv += ["--params", str(run_dir / "params.yaml")]
     if task.bags != "none":
         argv += ["--bag", str(run_dir / "bag")]
     return argv
+
+
+def run_env(task: RunTask) -> dict[str, str]:
+    """The run's environment: a free domain of the campaign's range, localhost discovery."""
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    env.pop(DOMAIN_ENV, None)            # a fixed domain would make concurrent runs collide
+    if task.domain_base is not None:
+        env[RANGE_ENV] = f"{task.domain_base}-{task.domain_base + task.domain_count - 1}"
+    return env
+
+
+def _no_free_domain(log: Path) -> bool:
+    return "no free ROS domain" in _last_line(log)
 
 
 def _writable_run_dir(task: RunTask) -> Path:
@@ -221,31 +205,33 @@ def execute(task: RunTask) -> dict:
     stale = run_dir / "summary.json"
     stale.unlink(missing_ok=True)
     log = run_dir / "run.log"
-    returncode, timed_out, stopped, domain, argv = None, False, False, None, []
-    with domain_lease(task.domain_base, task.domain_count, task.order, task.token) as domain:
-        if domain is not None:
-            argv = run_command(task, run_dir, domain)
-            env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
-                       ROS_DOMAIN_ID=str(domain))
-            with open(log, "wb") as out:
-                proc = subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT, env=env,
-                                        stdin=subprocess.DEVNULL, start_new_session=True,
-                                        preexec_fn=_die_with_parent)
-                try:
-                    deadline = wall0 + task.timeout_s
-                    while proc.poll() is None:
-                        if _stopped(task.token):
-                            stopped = True
-                            break
-                        if time.monotonic() > deadline:
-                            timed_out = True
-                            break
-                        time.sleep(0.1)
-                finally:
-                    _stop_process(proc)
-                returncode = proc.returncode
-        else:
+    returncode, timed_out, stopped = None, False, False
+    argv = run_command(task, run_dir)
+    deadline = wall0 + task.timeout_s
+    while not (stopped or timed_out):
+        if _stopped(task.token):
             stopped = True
+            break
+        with open(log, "wb") as out:
+            proc = subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT, env=run_env(task),
+                                    stdin=subprocess.DEVNULL, start_new_session=True,
+                                    preexec_fn=_die_with_parent)
+            try:
+                while proc.poll() is None:
+                    if _stopped(task.token):
+                        stopped = True
+                        break
+                    if time.monotonic() > deadline:
+                        timed_out = True
+                        break
+                    time.sleep(0.1)
+            finally:
+                _stop_process(proc)
+        returncode = proc.returncode
+        # every domain of the range is taken (by runs outside this campaign): wait for one
+        if not (returncode == 2 and _no_free_domain(log)):
+            break
+        time.sleep(DOMAIN_RETRY_S)
     summary = None
     if stale.exists():
         try:
@@ -258,6 +244,7 @@ def execute(task: RunTask) -> dict:
     if task.bags == "failed" and row["success"] and (run_dir / "bag").exists():
         import shutil
         shutil.rmtree(run_dir / "bag", ignore_errors=True)
-    return {"row": row, "summary": summary, "host": socket.gethostname(), "domain": domain,
+    return {"row": row, "summary": summary, "host": socket.gethostname(),
+            "domain": (summary or {}).get("ros_domain_id"),
             "run_dir": str(run_dir),
             "command": "ballbot " + shlex.join(argv[3:]) if argv else ""}
