@@ -1,5 +1,6 @@
 # eso_node parameters (ballbot_control/eso_node.py). Units: Hz, s, N m.
-# The plant model comes from config/model.yaml (model.* keys); pass both files.
+# The plant model and the shared rates and torque limit come from config/model.yaml; the node
+# loads both files by itself (--ros-args --params-file FILE overrides them).
 eso_node:
   ros__parameters:
     alpha_1: 4.1                # observer gains of eq. (13), Table 1; H of eq. (14) must be Hurwitz
@@ -7,11 +8,8 @@ eso_node:
     alpha_3: 1.5
     epsilon: 0.01               # poles at eig(H)/epsilon: -20.5, -194.7 +/- 187.3j rad/s
     measurement_hold: foh       # foh: q linear between samples (accurate); zoh: q_{k-1} held
-    measurement_rate: 200.0     # Hz, the sim's measurement grid (nominal sample period)
-    control_rate: 50.0          # Hz, the controller's grid; lockstep waits for its commands
     estimate_rate: 0.0          # Hz; 0 = an estimate for every measurement
     mode: lockstep              # lockstep | realtime (no waiting; latest command, zero before any)
-    torque_limit: 10.0          # N m, must equal sim_node's torque_limit (the plant clips the commands)
     max_pending: 2000           # measurements held while waiting for a command (then dropped)
     compile_model: true         # compile b(q)u and f_known to C (cached in ~/.cache/ballbot)
     diagnostics_period: 1.0     # s of sim time between /diagnostics messages

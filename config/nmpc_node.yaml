@@ -1,8 +1,8 @@
 # nmpc_node parameters (ballbot_control/nmpc_node.py). Units: Hz, s, m, N m, deg.
-# The plant model comes from config/model.yaml (model.* keys); pass both files.
+# The plant model and control_rate come from config/model.yaml; the node loads both files by
+# itself (--ros-args --params-file FILE overrides them).
 nmpc_node:
   ros__parameters:
-    control_rate: 50.0          # Hz of sim time; answers estimates stamped on this grid
     mode: lockstep              # lockstep: wait for the obstacles of t_k | realtime: no waiting
     obstacle_timeout: 0.5       # wall s to wait (lockstep) for the obstacle message of t_k
     time_budget: 0.012          # wall s; a later solve uses the fallback (realtime mode only):

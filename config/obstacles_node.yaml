@@ -1,5 +1,6 @@
 # obstacles_node parameters (ballbot_obstacles/obstacles_node.py). Units: s, m, Hz.
-# scenario_file has no default: pass -p scenario_file:=config/scenarios/NAME.yaml.
+# The node loads this file by itself. scenario_file has no default:
+#   obstacles_node --ros-args -p scenario_file:=config/scenarios/NAME.yaml
 obstacles_node:
   ros__parameters:
     publish_rate: 50.0            # Hz; grid t_k = k * round(1e9 / rate) ns of sim time, driven by /clock

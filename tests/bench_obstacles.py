@@ -51,7 +51,7 @@ def run(quick: bool = False) -> dict:
     figures = _core_timing(50 if quick else 300)
     log_dir = Path(tempfile.mkdtemp(prefix="bench_obstacles_"))
     proc = NodeProcess("ballbot_obstacles.obstacles_node", [
-        "--params-file", str(CONFIG / "obstacles_node.yaml"), "-p", f"scenario_file:={SCENARIO}",
+        "--ros-args", "-p", f"scenario_file:={SCENARIO}",
         "-p", "use_estimator:=true", "-p", "position_noise_std:=0.01"], log_dir)
     rclpy.init()
     node = rclpy.create_node("bench_obstacles_probe")

@@ -38,7 +38,6 @@ def node_lockstep(duration: float) -> dict:
     from sensor_msgs.msg import JointState
     from ballbot_msgs_py import conversions as cv
     from ballbot_msgs_py.qos import DIAGNOSTICS, STREAM
-    from tests.ros_harness import CONFIG
 
     rclpy.init()
     node = rclpy.create_node("bench_sim_responder")
@@ -61,8 +60,7 @@ def node_lockstep(duration: float) -> dict:
     executor.add_node(node)
     with tempfile.TemporaryDirectory() as tmp:
         proc = NodeProcess("ballbot_sim.sim_node", [
-            "--params-file", str(CONFIG / "model.yaml"), "--params-file",
-            str(CONFIG / "sim_node.yaml"), "-p", f"duration:={duration}"], tmp, name="bench_sim")
+            "--ros-args", "-p", f"duration:={duration}"], tmp, name="bench_sim")
         try:
             deadline = time.monotonic() + 60 + 10 * duration
             while proc.alive() and time.monotonic() < deadline:

@@ -7,7 +7,7 @@ poses = the reference positions at now + PROBE_OFFSETS s, in that order, each po
 its time and its orientation.z carrying the reference x-velocity, orientation.w the y-velocity.
 It also publishes, on ``reference_counts`` (diagnostic_msgs/DiagnosticArray), the inputs'
 accepted/refused counters and the number of incompatible-QoS events its subscriptions saw.
-Run as ``python -m tests.reference_host [-p nominal_speed:=0.5] [--ros-args ...]``.
+Run as ``python -m tests.reference_host [--ros-args -p nominal_speed:=0.5 ...]``.
 """
 
 from __future__ import annotations

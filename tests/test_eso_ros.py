@@ -15,7 +15,7 @@ import time
 import numpy as np
 import pytest
 
-from tests.ros_harness import CONFIG, NodeProcess, wait_until
+from tests.ros_harness import NodeProcess, wait_until
 
 rclpy = pytest.importorskip("rclpy")
 
@@ -33,8 +33,7 @@ pytestmark = pytest.mark.ros
 
 MS = 1_000_000
 # the protocol tests below step a 2 ms (500 Hz) measurement grid
-ESO_ARGS = ["--params-file", str(CONFIG / "model.yaml"), "--params-file",
-            str(CONFIG / "eso_node.yaml"), "-p", "measurement_rate:=500.0"]
+ESO_ARGS = ["--ros-args", "-p", "measurement_rate:=500.0"]   # defaults load by themselves
 
 
 def _joint_state(stamp_ns: int, names, position=(), effort=()) -> JointState:
@@ -228,11 +227,11 @@ def test_lockstep_estimate_tracks_ground_truth(probe, node_processes, tmp_path, 
 
     p.node.create_subscription(JointState, topics.ESTIMATE, on_estimate, p.reliable)
     p.node.create_subscription(JointState, topics.GROUND_TRUTH_STATE, p.truth.append, p.reliable)
-    eso = NodeProcess("ballbot_control.eso_node", ESO_ARGS[:4], tmp_path, name="eso_node")
+    eso = NodeProcess("ballbot_control.eso_node", [], tmp_path, name="eso_node")
     node_processes.append(eso)
     sim = NodeProcess("ballbot_sim.sim_node", [   # both at the configured (default) rate
-        "--params-file", str(CONFIG / "model.yaml"), "--params-file", str(CONFIG / "sim_node.yaml"),
-        "-p", f"duration:={SIM_DURATION}", "-p", "initial_state:=[0.0, 0.0, 0.03, -0.02, 0.0]"],
+        "--ros-args", "-p", f"duration:={SIM_DURATION}",
+        "-p", "initial_state:=[0.0, 0.0, 0.03, -0.02, 0.0]"],
         tmp_path, name="sim_node")
     node_processes.append(sim)
     end_ns = int(SIM_DURATION * 1e9)

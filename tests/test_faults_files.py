@@ -1,7 +1,7 @@
 """Fault suite, files (issue 10 item 5): damaged bags and bad YAML through the real command lines.
 
 Every case runs the real CLI as a subprocess (``orchestrate.py info/play/report/run``,
-``python -m <node> --params-file bad.yaml``) and requires: a non-zero exit, exactly one line on
+``python -m <node> --ros-args --params-file bad.yaml``) and requires: a non-zero exit, exactly one line on
 stderr that names the problem, and no Python traceback. A hypothesis fuzz test then drives the
 scenario parser and the bag reader with random bytes (and random mutations of a valid bag): the
 only exceptions allowed out are the project's ConfigError/BagError subclasses.
@@ -192,10 +192,8 @@ def test_bad_parameter_file_stops_the_node_with_one_line(tmp_path, node, kind):
     path = tmp_path / ("no_such_file.yaml" if template is None else "bad.yaml")
     if template is not None:
         path.write_text(template.format(node=node, key=key))
-    args = [sys.executable, "-m", NODE_MODULES[node]]
-    if node != "obstacles_node":
-        args += ["--params-file", str(REPO / "config" / "model.yaml")]
-    else:
+    args = [sys.executable, "-m", NODE_MODULES[node], "--ros-args"]
+    if node == "obstacles_node":
         args += ["-p", f"scenario_file:={PAPER_STATIC}"]
     args += ["--params-file", str(path)]
     code, lines, text = _cli(args)

@@ -38,7 +38,7 @@ from ballbot_msgs_py import topics
 from ballbot_msgs_py.obstacle_markers import ObstacleEstimate, encode
 from ballbot_msgs_py.qos import CLOCK, DIAGNOSTICS, LATCHED, STREAM
 from ballbot_sim.dynamics import BallbotModel
-from tests.ros_harness import CONFIG, NodeProcess
+from tests.ros_harness import CONFIG, NodeProcess, wait_until
 
 pytestmark = [pytest.mark.faults, pytest.mark.ros]
 NS = 1_000_000_000
@@ -46,7 +46,7 @@ CTRL_NS = 20_000_000
 DURATION = 8.0
 INJECT_FROM, INJECT_TO = 1.5, 7.0           # s of sim time (the graph runs at RTF ~2: a long window)
 SCENARIO = CONFIG / "scenarios" / "paper_static.yaml"
-MODEL = ["--params-file", str(CONFIG / "model.yaml")]
+ROS = ["--ros-args"]   # every node loads its installed defaults (config/*.yaml) itself
 
 
 def _js(stamp_ns: int, names, position=(), velocity=(), effort=()) -> JointState:
@@ -237,14 +237,12 @@ def _table(rows: list[tuple[str, int, int, str]]) -> str:
 def test_plant_and_observer_drop_bad_messages_and_stay_upright(probe, node_processes, tmp_path):
     p = probe("fault_injector")
     attach_lqr(p)
-    eso = NodeProcess("ballbot_control.eso_node",
-                      MODEL + ["--params-file", str(CONFIG / "eso_node.yaml")], tmp_path)
+    eso = NodeProcess("ballbot_control.eso_node", ROS, tmp_path)
     obst = NodeProcess("ballbot_obstacles.obstacles_node",
-                       ["--params-file", str(CONFIG / "obstacles_node.yaml"),
-                        "-p", f"scenario_file:={SCENARIO}"], tmp_path)
-    sim = NodeProcess("ballbot_sim.sim_node", MODEL + [
-        "--params-file", str(CONFIG / "sim_node.yaml"), "-p", f"duration:={DURATION}",
-        "-p", "disturbance:=none", "-p", "initial_state:=[0.0, 0.0, 0.02, -0.02, 0.0]"], tmp_path)
+                       ROS + ["-p", f"scenario_file:={SCENARIO}"], tmp_path)
+    sim = NodeProcess("ballbot_sim.sim_node", ROS + [
+        "-p", f"duration:={DURATION}", "-p", "disturbance:=none",
+        "-p", "initial_state:=[0.0, 0.0, 0.02, -0.02, 0.0]"], tmp_path)
     node_processes += [eso, obst, sim]
 
     def bad_clocks(t_ns):
@@ -367,22 +365,19 @@ def test_controller_drops_bad_estimates_obstacles_and_paths(probe, node_processe
     assert importlib.util.find_spec("ballbot_control.nmpc_node") is not None, \
         "ballbot_control.nmpc_node is missing (issue 10 needs it in the loop)"
     p = probe("fault_injector_nmpc")
-    nmpc = NodeProcess("ballbot_control.nmpc_node", MODEL + (
-        ["--params-file", str(CONFIG / "nmpc_node.yaml")] if (CONFIG / "nmpc_node.yaml").exists()
-        else []), tmp_path)
-    eso = NodeProcess("ballbot_control.eso_node",
-                      MODEL + ["--params-file", str(CONFIG / "eso_node.yaml")], tmp_path)
+    nmpc = NodeProcess("ballbot_control.nmpc_node", ROS, tmp_path)
+    eso = NodeProcess("ballbot_control.eso_node", ROS, tmp_path)
     obst = NodeProcess("ballbot_obstacles.obstacles_node",
-                       ["--params-file", str(CONFIG / "obstacles_node.yaml"),
-                        "-p", f"scenario_file:={SCENARIO}"], tmp_path)
+                       ROS + ["-p", f"scenario_file:={SCENARIO}"], tmp_path)
     node_processes += [nmpc, eso, obst]
     # the scenario's plan, as the orchestrator publishes it
     from ballbot_msgs_py.orchestrator.run_monitor import plan_samples
     from ballbot_msgs_py.scenario import load_scenario
     times, pts = plan_samples(load_scenario(SCENARIO).robot_specs[0].reference)
+    # the controller's plan subscription is volatile (default QoS): publish once it matched
+    assert wait_until(lambda: p.plan_pub.get_subscription_count() > 0, 60), nmpc.logs()[-2000:]
     p.plan_pub.publish(cv.path_msg([int(round(t * NS)) for t in times], pts))
-    sim = NodeProcess("ballbot_sim.sim_node", MODEL + [
-        "--params-file", str(CONFIG / "sim_node.yaml"), "-p", f"duration:={DURATION}"], tmp_path)
+    sim = NodeProcess("ballbot_sim.sim_node", ROS + ["-p", f"duration:={DURATION}"], tmp_path)
     node_processes.append(sim)
     counts = inject_during(p, [(p.est_pub.publish, bad_estimates),
                                (p.obst_pub.publish, bad_obstacles)], INJECT_FROM, INJECT_TO,

@@ -32,7 +32,7 @@ from tests.test_faults_messages import NS, Probe, check_truth, probe  # noqa: F4
 
 pytestmark = [pytest.mark.faults, pytest.mark.ros, pytest.mark.slow]
 ORCH = [sys.executable, str(REPO / "orchestrate.py")]
-MODEL = ["--params-file", str(CONFIG / "model.yaml")]
+ROS = ["--ros-args"]   # every node loads its installed defaults (config/*.yaml) itself
 PAPER_STATIC = CONFIG / "scenarios" / "paper_static.yaml"
 CTRL_NS = 20_000_000
 
@@ -100,13 +100,12 @@ def _start_graph(tmp_path, probe_node: Probe, scenario: Path, duration: float, m
     from ballbot_msgs_py.orchestrator.run_monitor import plan_samples
     from ballbot_msgs_py.scenario import load_scenario
     procs = {}
-    own = CONFIG / "nmpc_node.yaml"
-    procs["nmpc"] = NodeProcess("ballbot_control.nmpc_node", MODEL + ["--params-file", str(own),
+    procs["nmpc"] = NodeProcess("ballbot_control.nmpc_node", ROS + [
                                 "-p", f"mode:={mode}", *nmpc_args], tmp_path, name="nmpc_node")
     if with_obstacles:
         procs["obstacles"] = NodeProcess(
-            "ballbot_obstacles.obstacles_node", ["--params-file", str(CONFIG / "obstacles_node.yaml"),
-                                                 "-p", f"scenario_file:={scenario}"], tmp_path)
+            "ballbot_obstacles.obstacles_node", ROS + ["-p", f"scenario_file:={scenario}"],
+            tmp_path)
     if with_obstacles:
         # the controller waits for obstacles only once it has discovered their publisher; let
         # discovery settle before t = 0, or a run may start blind to them
@@ -116,13 +115,15 @@ def _start_graph(tmp_path, probe_node: Probe, scenario: Path, duration: float, m
         time.sleep(1.0)
     sc = load_scenario(scenario)
     times, pts = plan_samples(sc.robot_specs[0].reference)
+    # the controller's plan subscription is volatile (default QoS): publish once it matched
+    _wait_for(lambda: probe_node.plan_pub.get_subscription_count() > 0, 60)
     probe_node.plan_pub.publish(cv.path_msg([int(round(t * NS)) for t in times], pts))
     init = json.dumps([float(v) for v in sc.robot_specs[0].initial_state])
-    procs["sim"] = NodeProcess("ballbot_sim.sim_node", MODEL + [
-        "--params-file", str(CONFIG / "sim_node.yaml"), "-p", f"duration:={duration}",
-        "-p", f"mode:={mode}", "-p", f"initial_state:={init}", *sim_args], tmp_path)
-    procs["eso"] = NodeProcess("ballbot_control.eso_node", MODEL + [
-        "--params-file", str(CONFIG / "eso_node.yaml"), "-p", f"mode:={mode}", *eso_args], tmp_path)
+    procs["sim"] = NodeProcess("ballbot_sim.sim_node", ROS + [
+        "-p", f"duration:={duration}", "-p", f"mode:={mode}", "-p", f"initial_state:={init}",
+        *sim_args], tmp_path)
+    procs["eso"] = NodeProcess("ballbot_control.eso_node", ROS + [
+        "-p", f"mode:={mode}", *eso_args], tmp_path)
     return procs
 
 
@@ -196,7 +197,7 @@ def test_stale_estimate_makes_the_controller_fall_back(probe, node_processes, tm
                                               "200"], tmp_path, name="delay_relay")
     node_processes.append(relay)
     procs = _start_graph(tmp_path, p, PAPER_STATIC, 4.0, mode="realtime",
-                         nmpc_args=["--ros-args", "-r", "ballbot/estimate:=ballbot/estimate_delayed"])
+                         nmpc_args=["-r", "ballbot/estimate:=ballbot/estimate_delayed"])
     node_processes += list(procs.values())
     _wait_end(procs)
     # Fed only 200-ms-old estimates nothing can balance this robot (unstable pole 7.2 rad/s:
@@ -235,8 +236,7 @@ def test_latency_on_the_measurement_path_realtime(probe, node_processes, tmp_pat
                         tmp_path, name="delay_relay")
     node_processes.append(relay)
     procs = _start_graph(tmp_path, p, PAPER_STATIC, 8.0, mode="realtime",
-                         eso_args=["--ros-args", "-r",
-                                   "ballbot/measurement:=ballbot/measurement_delayed"])
+                         eso_args=["-r", "ballbot/measurement:=ballbot/measurement_delayed"])
     node_processes += list(procs.values())
     _wait_end(procs)
     code = procs["sim"].popen.returncode

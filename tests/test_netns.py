@@ -30,7 +30,7 @@ from tests.ros_harness import CONFIG, REPO
 
 pytestmark = [pytest.mark.faults, pytest.mark.ros]
 ADDR = {"p": "192.0.2.1", "c": "192.0.2.2"}
-MODEL = ["--params-file", str(CONFIG / "model.yaml")]
+ROS = ["--ros-args"]   # every node loads its installed defaults (config/*.yaml) itself
 SCENARIO = CONFIG / "scenarios" / "paper_static.yaml"
 
 
@@ -140,12 +140,9 @@ def _run_across(pair: NetnsPair, tmp_path: Path, duration: float, controller: st
         peer_args.append("--lqr")
     peer = pair.start("c", "netns_peer", "tests.netns_peer", peer_args)
     pair.start("c", "obstacles_node", "ballbot_obstacles.obstacles_node",
-               ["--params-file", str(CONFIG / "obstacles_node.yaml"),
-                "-p", f"scenario_file:={SCENARIO}"])
+               ROS + ["-p", f"scenario_file:={SCENARIO}"])
     if controller == "nmpc":
-        own = CONFIG / "nmpc_node.yaml"
-        pair.start("c", "nmpc_node", "ballbot_control.nmpc_node",
-                   MODEL + (["--params-file", str(own)] if own.exists() else []))
+        pair.start("c", "nmpc_node", "ballbot_control.nmpc_node", ROS)
         # the plant starts once the controller is built and has had time to discover the
         # peer's plan across the veth (as the orchestrator waits for the plan subscription):
         # a plant started during the controller's warm-up left it holding at the origin for
@@ -155,11 +152,9 @@ def _run_across(pair: NetnsPair, tmp_path: Path, duration: float, controller: st
         while time.monotonic() < deadline and not (log.exists() and "NMPC " in log.read_text()):
             time.sleep(0.1)
         time.sleep(3.0)
-    pair.start("p", "eso_node", "ballbot_control.eso_node",
-               MODEL + ["--params-file", str(CONFIG / "eso_node.yaml")])
+    pair.start("p", "eso_node", "ballbot_control.eso_node", ROS)
     sim = pair.start("p", "sim_node", "ballbot_sim.sim_node",
-                     MODEL + ["--params-file", str(CONFIG / "sim_node.yaml"),
-                              "-p", f"duration:={duration}", "-p", "start_timeout:=60.0"])
+                     ROS + ["-p", f"duration:={duration}", "-p", "start_timeout:=60.0"])
     try:
         peer.wait(timeout + 30)
         sim.wait(30)

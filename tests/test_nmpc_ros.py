@@ -14,7 +14,7 @@ import time
 import numpy as np
 import pytest
 
-from tests.ros_harness import CONFIG, REPO, NodeProcess
+from tests.ros_harness import REPO, NodeProcess
 
 rclpy = pytest.importorskip("rclpy")
 
@@ -32,8 +32,7 @@ from ballbot_sim.dynamics import BallbotModel  # noqa: E402
 pytestmark = pytest.mark.ros
 
 MS = 1_000_000
-ARGS = ["--params-file", str(CONFIG / "model.yaml"), "--params-file",
-        str(CONFIG / "nmpc_node.yaml")]
+ARGS = ["--ros-args"]   # the node loads config/model.yaml and config/nmpc_node.yaml itself
 
 
 def _stamp(msg) -> int:

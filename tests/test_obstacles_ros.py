@@ -74,14 +74,13 @@ def _spin_for(executor, seconds: float) -> None:
 
 def test_broadcast_on_clock_grid_with_tracked_odometry(probe, node_processes, tmp_path):
     node, executor, clock_pub, odom_pub, received = probe
-    common = ["--params-file", str(CONFIG / "obstacles_node.yaml"),
-              "-p", f"scenario_file:={SCENARIO}"]
+    common = ["--ros-args", "-p", f"scenario_file:={SCENARIO}"]
     node_processes.append(NodeProcess("ballbot_obstacles.obstacles_node", common + [
         "-p", f"tracked_odometry_topics:=[{ODOM_TOPIC}]", "-p", "tracked_radii:=[0.25]",
         "-p", "tracked_timeout:=0.5"], tmp_path, name="obstacles_exact"))
     node_processes.append(NodeProcess("ballbot_obstacles.obstacles_node", common + [
         "-p", f"position_noise_std:={NOISE}", "-p", "noise_seed:=7",
-        "--ros-args", "-r", "__ns:=/noisy"], tmp_path, name="obstacles_noisy"))
+        "-r", "__ns:=/noisy"], tmp_path, name="obstacles_noisy"))
 
     def connected():
         executor.spin_once(timeout_sec=0.01)

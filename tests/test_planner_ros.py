@@ -83,7 +83,7 @@ def probe_arrays(msg: Path):
 def test_reference_inputs_over_ros(ros_node, node_processes, tmp_path):
     node, executor = ros_node
     host = NodeProcess("tests.reference_host",
-                       ["-p", "nominal_speed:=0.5", "-p", "cmd_vel_timeout:=0.5",
+                       ["--ros-args", "-p", "nominal_speed:=0.5", "-p", "cmd_vel_timeout:=0.5",
                         "-p", "stop_deceleration:=0.5", "-p", "warning_period:=5.0",
                         "-p", "goal_topic:=goal_pose"],
                        tmp_path)

@@ -81,7 +81,8 @@ def test_command_lines_refuse_bad_files_with_one_line(case, tmp_path):
     path = tmp_path / f"{case}.yaml"
     path.write_text(BAD[case][0])
     for args in (("ballbot_msgs_py.scenario", str(path)),
-                 ("ballbot_obstacles.obstacles_node", "-p", f"scenario_file:={path}")):
+                 ("ballbot_obstacles.obstacles_node", "--ros-args", "-p",
+                  f"scenario_file:={path}")):
         proc = _run(*args)
         assert proc.returncode == 2, proc.stderr
         lines = proc.stderr.strip().splitlines()

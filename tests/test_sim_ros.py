@@ -20,7 +20,7 @@ from sensor_msgs.msg import JointState  # noqa: E402
 from ballbot_msgs_py import conversions as cv  # noqa: E402
 from ballbot_msgs_py.qos import DIAGNOSTICS, STREAM  # noqa: E402
 from ballbot_sim.sim_core import SimConfig, SimCore  # noqa: E402
-from tests.ros_harness import CONFIG, REPO, NodeProcess  # noqa: E402
+from tests.ros_harness import REPO, NodeProcess  # noqa: E402
 
 CTRL_NS = 20_000_000
 RUN_TIMEOUT = 90.0
@@ -37,8 +37,7 @@ def ros_context():
 
 
 def sim_args(*overrides: str) -> list[str]:
-    args = ["--params-file", str(CONFIG / "model.yaml"), "--params-file",
-            str(CONFIG / "sim_node.yaml")]
+    args = ["--ros-args"]   # the node loads config/model.yaml and config/sim_node.yaml itself
     for o in overrides:
         args += ["-p", o]
     return args

@@ -19,10 +19,9 @@ arrived (see :mod:`ballbot_control.eso.sync`). A measurement repeating the last 
 lockstep resend: the estimate for it is published again. Out-of-order, malformed or non-finite
 messages are dropped with a rate-limited warning.
 
-Usage::
+Usage (the installed defaults, model.yaml and eso_node.yaml, load by themselves)::
 
-    python -m ballbot_control.eso_node --params-file config/model.yaml \\
-        --params-file config/eso_node.yaml [-p mode:=realtime] [--ros-args -r __ns:=/robot1]
+    eso_node [--ros-args [--params-file FILE] [-p mode:=realtime] [-r __ns:=/robot1]]
 """
 
 from __future__ import annotations
@@ -37,7 +36,7 @@ from ballbot_control.eso.observer import HOLDS, EsoConfig, ExtendedStateObserver
 from ballbot_control.eso.sync import Arrival, CommandPairing, PairingConfig
 from ballbot_control.errors import InputError
 from ballbot_msgs_py import topics
-from ballbot_msgs_py.config import require, to_flat_dict
+from ballbot_msgs_py.config import require
 from ballbot_msgs_py.conversions import (MessageError, diagnostic_array, diagnostic_status,
                                          odometry_msg, parse_measurement, parse_torque_cmd,
                                          odometry_transform, pose_covariance_from_q,
@@ -48,11 +47,12 @@ from ballbot_msgs_py.qos import DIAGNOSTICS, LATCHED, STREAM, TF, TF_STATIC, sub
 from ballbot_sim.robot_model import fixed_frames, urdf
 from geometry_msgs.msg import TransformStamped
 from std_msgs.msg import String
+from ballbot_msgs_py.param_specs import ParamDoc, describe
+from ballbot_msgs_py.resources import config_file
 from ballbot_sim.dynamics import BallbotModel, ModelParams
 from diagnostic_msgs.msg import DiagnosticArray
 from tf2_msgs.msg import TFMessage
 from nav_msgs.msg import Odometry
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
@@ -132,13 +132,42 @@ class EsoNodeConfig:
                              torque_limit=self.torque_limit, max_pending=self.max_pending)
 
 
+describe(EsoNodeConfig, {
+    "alpha_1": ParamDoc("observer gain alpha_1 of eq. (13), Table 1; H of eq. (14) must be "
+                        "Hurwitz"),
+    "alpha_2": ParamDoc("observer gain alpha_2 of eq. (13)"),
+    "alpha_3": ParamDoc("observer gain alpha_3 of eq. (13)"),
+    "epsilon": ParamDoc("observer time scale: poles at eig(H) / epsilon", "s", "(0, inf)"),
+    "measurement_hold": ParamDoc("foh: q linear between samples (accurate); zoh: q held"),
+    "measurement_rate": ParamDoc("the sim's measurement grid (shared, in model.yaml)", "Hz",
+                                 "(0, 1e6]"),
+    "control_rate": ParamDoc("the controller's grid (shared, in model.yaml); lockstep waits for "
+                             "its commands", "Hz", "(0, 1e6]"),
+    "estimate_rate": ParamDoc("rate of ballbot/estimate; 0 = one for every measurement", "Hz",
+                              "[0, inf)"),
+    "mode": ParamDoc("lockstep (waits for the command in force) or realtime (latest command, "
+                     "zero before any)"),
+    "torque_limit": ParamDoc("the plant's wheel torque saturation, applied to the commands "
+                             "(shared with the sim, in model.yaml)", "N m", "(0, inf)"),
+    "max_pending": ParamDoc("measurements held while waiting for a command, then dropped", "",
+                            "[1, inf)"),
+    "compile_model": ParamDoc("compile b(q) u and f_known to C (cached)"),
+    "diagnostics_period": ParamDoc("sim time between /diagnostics messages", "s", "(0, inf)"),
+})
+
+
+def default_files() -> list:
+    """The installed defaults: the shared model and rates, then eso_node.yaml."""
+    return [config_file("model.yaml", "ballbot_control"),
+            config_file("eso_node.yaml", "ballbot_control")]
+
+
 class EsoNode(Node):
     """The ROS side of :class:`~ballbot_control.eso.observer.ExtendedStateObserver`."""
 
     def __init__(self, config: EsoNodeConfig):
         super().__init__(NODE_NAME)
         self.config = config
-        self._declare_read_only(config)
         self.model = BallbotModel(config.model)
         self.eso = ExtendedStateObserver(self.model, config.eso_config(),
                                          compile_functions=config.compile_model)
@@ -183,11 +212,6 @@ class EsoNode(Node):
             r.x, r.y, r.z, r.w = (float(v) for v in quat)
             static.append(tf)
         self.tf_static_pub.publish(TFMessage(transforms=static))
-
-    def _declare_read_only(self, config: EsoNodeConfig) -> None:
-        descriptor = ParameterDescriptor(read_only=True)
-        for name, value in to_flat_dict(config).items():
-            self.declare_parameter(name, value, descriptor)
 
     # ---- inputs --------------------------------------------------------------------------------
     def _warn(self, text: str) -> None:
@@ -314,7 +338,8 @@ def make_node(config: EsoNodeConfig, ros_args: list[str]) -> EsoNode:
 
 
 def main(argv: list[str] | None = None) -> int:
-    return run_node(NODE_NAME, __doc__.splitlines()[0], EsoNodeConfig, make_node, argv)
+    return run_node(NODE_NAME, __doc__.splitlines()[0], EsoNodeConfig, make_node, argv,
+                    default_files=default_files)
 
 
 if __name__ == "__main__":

@@ -2,8 +2,8 @@
 
 Subscribes ``ballbot/estimate`` (JointState: position q_hat_1, velocity q_hat_2, effort q_hat_3),
 ``ballbot/obstacles`` (MarkerArray, :mod:`ballbot_msgs_py.obstacle_markers`) and the reference
-inputs of :mod:`ballbot_control.reference.inputs` (``ballbot/plan`` nav_msgs/Path, transient
-local, whose pose stamps are the times to be there; goal and cmd_vel). Publishes
+inputs of :mod:`ballbot_control.reference.inputs` (``ballbot/plan`` nav_msgs/Path with the
+default QoS, whose pose stamps are the times to be there; goal and cmd_vel). Publishes
 ``ballbot/wheel_torque_cmd`` (JointState wheel_1..3, effort [N m], stamp = the estimate's),
 ``ballbot/nmpc/predicted_path`` (nav_msgs/Path) and ``/diagnostics``.
 
@@ -20,10 +20,9 @@ event-driven, never blocking the executor. The solver's ``time_budget`` is disab
 lockstep (a wall-clock test would break reproducibility) and applies in ``realtime`` mode.
 Malformed or non-finite messages are dropped with a rate-limited warning.
 
-Usage::
+Usage (the installed defaults, model.yaml and nmpc_node.yaml, load by themselves)::
 
-    python -m ballbot_control.nmpc_node --params-file config/model.yaml \\
-        --params-file config/nmpc_node.yaml [-p nmpc.use_cbf:=false] [--ros-args -r __ns:=/r1]
+    nmpc_node [--ros-args [--params-file FILE] [-p nmpc.use_cbf:=false] [-r __ns:=/robot1]]
 """
 
 from __future__ import annotations
@@ -52,6 +51,8 @@ from ballbot_msgs_py.conversions import (MessageError, diagnostic_array, diagnos
 from ballbot_msgs_py.node_runtime import run_node
 from ballbot_msgs_py.qos import DIAGNOSTICS, STREAM, qos_watch, subscribe
 from ballbot_msgs_py.stamps import NS_PER_S, to_ns
+from ballbot_msgs_py.param_specs import ParamDoc, describe
+from ballbot_msgs_py.resources import config_file
 from ballbot_sim.dynamics import BallbotModel, ModelParams
 
 NODE_NAME = "nmpc_node"
@@ -109,6 +110,37 @@ class NmpcNodeConfig:
         """The core's config with this node's control period and mode-dependent budget."""
         budget = self.time_budget if self.mode == "realtime" else None
         return self.nmpc.replace(control_period=self.period_ns / NS, time_budget=budget)
+
+
+describe(NmpcNodeConfig, {
+    "control_rate": ParamDoc("control grid (shared, in model.yaml): estimates stamped on it are "
+                             "answered", "Hz", "(0, 1000]"),
+    "mode": ParamDoc("lockstep (waits for the obstacles of each instant) or realtime"),
+    "obstacle_timeout": ParamDoc("lockstep: wait this long for the obstacle message of t_k",
+                                 "wall s", "[0, inf)"),
+    "time_budget": ParamDoc("realtime: a later solve is replaced by the fallback", "wall s",
+                            "(0, inf)"),
+    "diagnostics_period": ParamDoc("sim time between /diagnostics messages", "s", "(0, inf)"),
+    "latency_compensation": ParamDoc("realtime: predict the estimate forward by the expected "
+                                     "delay"),
+    "command_delay": ParamDoc("realtime: best-case estimate-to-plant transport", "wall s",
+                              "[0, 1)"),
+    "stale_after": ParamDoc("realtime: extra lag after which an estimate is answered by the "
+                            "fallback without a solve", "wall s", "(0, inf)"),
+    "estimate_timeout": ParamDoc("realtime: an estimate lagging /clock by more gets the LQR "
+                                 "fallback", "s", "(0, inf)"),
+    "obstacle_loss_timeout": ParamDoc("realtime: without obstacle messages for this long the "
+                                      "robot brakes and holds", "s", "(0, inf)"),
+    "max_future": ParamDoc("estimates and obstacles stamped further past /clock are dropped",
+                           "s", "(0, inf)"),
+    "frame_id": ParamDoc("frame of the predicted path"),
+})
+
+
+def default_files() -> list:
+    """The installed defaults: the shared model and rates, then nmpc_node.yaml."""
+    return [config_file("model.yaml", "ballbot_control"),
+            config_file("nmpc_node.yaml", "ballbot_control")]
 
 
 BRAKE_DECELERATION = 0.5  # m/s^2 of the brake-and-hold reference
@@ -393,7 +425,8 @@ def make_node(config: NmpcNodeConfig, ros_args: list[str]) -> NmpcNode:
 
 
 def main(argv: list[str] | None = None) -> int:
-    return run_node(NODE_NAME, __doc__.splitlines()[0], NmpcNodeConfig, make_node, argv)
+    return run_node(NODE_NAME, __doc__.splitlines()[0], NmpcNodeConfig, make_node, argv,
+                    default_files=default_files)
 
 
 if __name__ == "__main__":

@@ -1,68 +1,67 @@
-"""The common ``main()`` of every ballbot node: CLI, strict parameters, spin, clean shutdown.
+"""The common ``main()`` of every ballbot node: ROS arguments, strict parameters, spin, stop.
 
-Each node module calls :func:`run_node` with its name, a description, its config dataclass and a
-factory. The command line is::
+Each node module calls :func:`run_node` with its name, a description, its config dataclass, its
+default files and a factory. The command line is the standard one of a ROS 2 node::
 
-    python -m PACKAGE.NODE [--params-file F ...] [-p name:=value ...] [--ros-args ...]
+    sim_node [--ros-args [--params-file FILE] [-p name:=value] [-r __ns:=/robot1] ...]
 
-``--help`` works without a ROS graph; a bad parameter prints one line and exits 2.
+The node loads its installed defaults itself (:mod:`ballbot_msgs_py.resources`), then applies
+what ``--ros-args`` gives (:mod:`ballbot_msgs_py.ros_params`). ``--help`` works without a ROS
+graph and lists every parameter; a bad parameter prints one line and exits 2.
 """
 
 from __future__ import annotations
 
-import argparse
 import gc
 import os
 import signal
 import sys
 import threading
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
-from ballbot_msgs_py.config import from_mapping
-from ballbot_msgs_py.errors import BallbotError
-from ballbot_msgs_py.params import apply_overrides, load_parameter_files
+from ballbot_msgs_py.errors import BallbotError, ConfigError
+from ballbot_msgs_py.param_specs import help_text
+from ballbot_msgs_py.params import file_sections
+from ballbot_msgs_py.ros_params import check_files_exist, declare, init_rclpy, probe, resolve
 
 EXIT_CONFIG = 2
 #: Wall seconds an orphaned node gets to stop cleanly before its process group is SIGKILLed.
 NODE_STOP_GRACE_S = 1.0
 
 
-def _namespace_from_ros_args(ros_args: Sequence[str]) -> str:
-    for i, arg in enumerate(ros_args):
-        if arg.startswith("__ns:="):
-            return arg.split(":=", 1)[1]
-        if arg in ("-r", "--remap") and i + 1 < len(ros_args) and ros_args[i + 1].startswith("__ns:="):
-            return ros_args[i + 1].split(":=", 1)[1]
-    return "/"
-
-
-def parse_node_cli(node_name: str, description: str, config_cls: type,
-                   argv: Sequence[str] | None = None) -> tuple[Any, list[str]]:
-    """Parse the node command line; return (validated config, arguments for rclpy.init)."""
-    argv = list(sys.argv[1:] if argv is None else argv)
-    ros_args: list[str] = []
+def split_argv(argv: Sequence[str]) -> tuple[list[str], list[str]]:
+    """(arguments before the first ``--ros-args``, the rest)."""
+    argv = list(argv)
     if "--ros-args" in argv:
         i = argv.index("--ros-args")
-        argv, ros_args = argv[:i], argv[i:]
-    parser = argparse.ArgumentParser(
-        prog=f"{node_name}", description=description,
-        epilog="Parameters: see config/*.yaml and the README. Unknown keys are errors.")
-    parser.add_argument("--params-file", action="append", default=[], metavar="FILE",
-                        help="YAML in 'node_name: ros__parameters:' form (repeatable)")
-    parser.add_argument("-p", "--param", action="append", default=[], metavar="NAME:=VALUE",
-                        help="override one parameter (repeatable)")
-    args = parser.parse_args(argv)
-    namespace = _namespace_from_ros_args(ros_args)
-    values = load_parameter_files(args.params_file, node_name, namespace)
-    apply_overrides(values, args.param)
-    config = from_mapping(config_cls, values, node_name)
-    return config, ros_args
+        return argv[:i], argv[i:]
+    return argv, []
+
+
+def default_values(node_name: str, default_files: Sequence[Path]) -> dict[str, Any]:
+    """The installed defaults of a node in the root namespace, for ``--help``."""
+    values: dict[str, Any] = {}
+    for path in default_files:
+        named, wildcard = file_sections(path, "/" + node_name)
+        values.update(wildcard)
+        values.update(named)
+    return values
 
 
 def run_node(node_name: str, description: str, config_cls: type,
-             make_node: Callable[[Any, list[str]], Any], argv: Sequence[str] | None = None) -> int:
-    """Parse the CLI, build the node with ``make_node(config, ros_args)`` and spin it.
+             make_node: Callable[[Any, list[str]], Any], argv: Sequence[str] | None = None,
+             default_files: Sequence[Path] | Callable[[], Sequence[Path]] = (),
+             scenario_values: Callable[[str], Mapping[str, Any]] | None = None) -> int:
+    """Configure from ROS arguments, build the node with ``make_node(config, ros_args)``, spin.
+
+    Parameters
+    ----------
+    default_files : paths, or a callable giving them
+        The installed defaults (model.yaml, <node>.yaml), loaded before ``--ros-args``.
+    scenario_values : callable, optional
+        For nodes with a ``scenario_file`` parameter: the parameter values a scenario implies.
 
     Returns the process exit code: 0 on a clean stop (SIGINT, SIGTERM), 2 on bad configuration.
     Started by the orchestrator, the node stops when the orchestrator dies, however it died
@@ -72,18 +71,31 @@ def run_node(node_name: str, description: str, config_cls: type,
     from ballbot_msgs_py.lifeline import watch_parent
 
     watch_parent(grace=NODE_STOP_GRACE_S)
+    own, ros_args = split_argv(sys.argv[1:] if argv is None else argv)
     try:
-        config, ros_args = parse_node_cli(node_name, description, config_cls, argv)
+        files = list(default_files() if callable(default_files) else default_files)
+        if own and own[0] in ("-h", "--help"):
+            print(help_text(node_name, description, config_cls,
+                            default_values(node_name, files)))
+            return 0
+        if own:
+            raise ConfigError(f"unexpected argument {own[0]!r}: a node takes only "
+                              "--ros-args (--params-file FILE, -p NAME:=VALUE, -r __ns:=/NS)")
+        check_files_exist(ros_args)
+        init_rclpy(node_name, ros_args)
     except BallbotError as exc:
         print(f"{node_name}: error: {exc}", file=sys.stderr)
         return EXIT_CONFIG
     import rclpy
     from rclpy.executors import ExternalShutdownException
 
-    rclpy.init(args=["ballbot"] + ros_args)
     node = None
     try:
+        fqn, overrides, reserved = probe(node_name)
+        config, values = resolve(config_cls, fqn, files, ros_args, overrides, reserved,
+                                 scenario_values)
         node = make_node(config, ros_args)
+        declare(node, config_cls, values)
         # everything built so far (CasADi functions, messages, the model) lives for the whole
         # run: move it out of the collector's generations, so a full collection stays short
         gc.collect()

@@ -1,30 +1,25 @@
-"""Parameter files in the ``node_name: ros__parameters:`` form, read strictly.
+"""Parameter files in the ``node_name: ros__parameters:`` form, read strictly. Pure (no rclpy).
 
-rclpy silently ignores parameters a node never declares, so our nodes read their parameter files
-themselves: every key must belong to the node's config dataclass, or start-up fails with one line
-naming the key. Pure (no rclpy).
+rclpy silently ignores a parameter a node never declares, and it does not say which file section
+a value came from. This module reads the files itself, to tell the two kinds of section apart:
+
+* a section that names the node (``sim_node``, ``/robot1/sim_node``): every key must be one of
+  the node's parameters, else start-up stops with one line naming the key;
+* a wildcard section (``/**``, ``/robot1/*``): shared by every node, so a key that this node does
+  not have belongs to another node and is skipped (``config/model.yaml`` holds the model and the
+  rates that several nodes share in ``/**``).
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping
+import re
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 import yaml
 
 from ballbot_msgs_py.errors import ConfigError
-
-
-def _merge(into: dict[str, Any], update: Mapping[str, Any]) -> None:
-    for key, value in update.items():
-        if isinstance(value, Mapping) and isinstance(into.get(key), dict):
-            _merge(into[key], value)
-        elif isinstance(value, Mapping):
-            into[key] = {}
-            _merge(into[key], value)
-        else:
-            into[key] = value
 
 
 def read_yaml_file(path: str | Path) -> Any:
@@ -44,66 +39,85 @@ def read_yaml_file(path: str | Path) -> Any:
         raise ConfigError(f"{path}: not valid YAML{where}") from None
 
 
-def node_keys(node_name: str, namespace: str = "/") -> set[str]:
-    """The top-level keys of a parameter file that address this node."""
-    ns = namespace.strip("/")
-    keys = {"/**", node_name, "/" + node_name}
-    if ns:
-        keys |= {f"/{ns}/{node_name}", f"{ns}/{node_name}", f"/{ns}/**"}
-    return keys
+def flatten(mapping: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """``{"model": {"m_a": 1}}`` -> ``{"model.m_a": 1}``."""
+    out: dict[str, Any] = {}
+    for key, value in mapping.items():
+        if isinstance(value, Mapping):
+            out.update(flatten(value, f"{prefix}{key}."))
+        else:
+            out[f"{prefix}{key}"] = value
+    return out
 
 
-def load_parameter_files(files: Iterable[str | Path], node_name: str,
-                         namespace: str = "/") -> dict[str, Any]:
-    """Merge the ``ros__parameters`` sections addressed to ``node_name`` from ``files``.
+def _pattern(key: str) -> re.Pattern:
+    """rcl's node-name matching: ``**`` any number of segments, ``*`` one segment."""
+    key = "/" + key.lstrip("/")
+    parts = [".*" if p == "**" else re.escape(p).replace(r"\*", "[^/]*") for p in key.split("/")]
+    regex = "/".join(parts).replace("/.*", "(/.*)?") if "**" in key else "/".join(parts)
+    return re.compile(f"^{regex}$")
 
-    Later files override earlier ones. Sections addressed to other nodes are ignored, as rclpy
-    does. Returns the nested mapping (``{"model": {"m_a": 4.65}}``).
+
+def section_kind(key: str, fqn: str) -> str | None:
+    """``"node"`` when section ``key`` names the node ``fqn`` exactly, ``"wildcard"`` when it
+    matches it by a pattern, None when it addresses another node."""
+    key = str(key)
+    if "*" not in key:
+        return "node" if "/" + key.lstrip("/") == fqn else None
+    return "wildcard" if _pattern(key).match(fqn) else None
+
+
+def file_sections(path: str | Path, fqn: str) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The flat values of ``path`` addressed to node ``fqn``: (named sections, wildcards).
+
+    Every section must be ``{ros__parameters: mapping}`` (as rcl requires), whichever node it
+    addresses. Later sections override earlier ones, as in rcl.
+
+    Raises
+    ------
+    ConfigError
+        On a missing or unreadable file, invalid YAML or a malformed section.
     """
-    merged: dict[str, Any] = {}
-    wanted = node_keys(node_name, namespace)
-    for path in files:
-        data = read_yaml_file(path)
-        if data is None:
+    data = read_yaml_file(path)
+    named: dict[str, Any] = {}
+    wildcard: dict[str, Any] = {}
+    if data is None:
+        return named, wildcard
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"{path}: expected 'node_name: ros__parameters:' mappings")
+    for key, section in data.items():
+        if not isinstance(section, Mapping) or set(section) != {"ros__parameters"}:
+            raise ConfigError(f"{path}: {key}: expected exactly one key 'ros__parameters'")
+        params = section["ros__parameters"]
+        if params is None:
             continue
-        if not isinstance(data, Mapping):
-            raise ConfigError(f"{path}: expected 'node_name: ros__parameters:' mappings")
-        for key, section in data.items():
-            if str(key) not in wanted:
-                continue
-            if not isinstance(section, Mapping) or set(section) != {"ros__parameters"}:
-                raise ConfigError(f"{path}: {key}: expected exactly one key 'ros__parameters'")
-            params = section["ros__parameters"]
-            if params is None:
-                continue
-            if not isinstance(params, Mapping):
-                raise ConfigError(f"{path}: {key}.ros__parameters: expected a mapping")
-            _merge(merged, params)
-    return merged
+        if not isinstance(params, Mapping):
+            raise ConfigError(f"{path}: {key}.ros__parameters: expected a mapping")
+        kind = section_kind(key, fqn)
+        if kind == "node":
+            named.update(flatten(params))
+        elif kind == "wildcard":
+            wildcard.update(flatten(params))
+    return named, wildcard
 
 
-def parse_override(text: str) -> tuple[list[str], Any]:
-    """Parse one ``a.b:=value`` override (value in YAML syntax) into (["a", "b"], value)."""
-    if ":=" not in text:
-        raise ConfigError(f"{text!r}: expected NAME:=VALUE")
-    name, raw = text.split(":=", 1)
-    if not name:
-        raise ConfigError(f"{text!r}: empty parameter name")
-    try:
-        value = yaml.safe_load(raw)
-    except yaml.YAMLError:
-        raise ConfigError(f"{name}: cannot parse value {raw!r}") from None
-    return name.split("."), value
-
-
-def apply_overrides(params: dict[str, Any], overrides: Iterable[str]) -> dict[str, Any]:
-    """Apply ``-p name:=value`` style overrides to a nested parameter mapping, in place."""
-    for text in overrides:
-        path, value = parse_override(text)
-        node = params
-        for part in path[:-1]:
-            node = node.setdefault(part, {})
-            if not isinstance(node, dict):
-                raise ConfigError(f"{'.'.join(path)}: {part} is not a group")
-        node[path[-1]] = value
-    return params
+def ros_args_files_and_overrides(ros_args: list[str]) -> tuple[list[str], list[str]]:
+    """The ``--params-file`` paths and the ``-p`` names in rclpy arguments, in order."""
+    files: list[str] = []
+    names: list[str] = []
+    inside = False
+    i = 0
+    while i < len(ros_args):
+        arg = ros_args[i]
+        if arg == "--ros-args":
+            inside = True
+        elif arg == "--":
+            inside = False
+        elif inside and arg == "--params-file" and i + 1 < len(ros_args):
+            files.append(ros_args[i + 1])
+            i += 1
+        elif inside and arg in ("-p", "--param") and i + 1 < len(ros_args):
+            names.append(ros_args[i + 1].split(":=", 1)[0])
+            i += 1
+        i += 1
+    return files, names

@@ -12,10 +12,10 @@ clock skips several grid instants, only the latest is published. A clock message
 the previous stamp (a lockstep resend) re-sends the last message unchanged. Sim time going
 backwards resets the estimators and tracks.
 
-Usage::
+Usage (the installed defaults, obstacles_node.yaml, load by themselves)::
 
-    python -m ballbot_obstacles.obstacles_node --params-file config/obstacles_node.yaml \\
-        -p scenario_file:=config/scenarios/paper_moving.yaml [--ros-args -r __ns:=/robot1]
+    obstacles_node --ros-args -p scenario_file:=SCENARIO.yaml [--params-file FILE]
+        [-p name:=value] [-r __ns:=/robot1]
 """
 
 from __future__ import annotations
@@ -25,17 +25,18 @@ import sys
 import time
 
 from ballbot_msgs_py import qos, topics
-from ballbot_msgs_py.config import require, to_flat_dict
+from ballbot_msgs_py.config import require
 from ballbot_msgs_py.errors import ConfigError
 from ballbot_msgs_py.node_runtime import run_node
 from ballbot_msgs_py.stamps import set_stamp, to_ns
+from ballbot_msgs_py.param_specs import ParamDoc, describe
+from ballbot_msgs_py.resources import config_file
 from ballbot_obstacles.fast_markers import TemplateEncoder
 from ballbot_obstacles.prediction import EstimatorConfig
 from ballbot_msgs_py.scenario import Scenario, load_scenario
 from ballbot_obstacles.world import ObstacleWorld, WorldConfig, rotate_by_quaternion
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from nav_msgs.msg import Odometry
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
@@ -90,6 +91,8 @@ class ObstaclesNodeConfig:
         require(self.diagnostics_period > 0.0, "diagnostics_period",
                 f"must be > 0 s, got {self.diagnostics_period}")
         require(self.use_sim_time, "use_sim_time", "obstacles_node runs on sim time only")
+        require(self.position_noise_std >= 0.0, "position_noise_std",
+                f"must be >= 0 m (0 = the scenario's), got {self.position_noise_std}")
         # the remaining ranges are checked by the configs built from these values
         self.world_config()
 
@@ -111,6 +114,46 @@ class ObstaclesNodeConfig:
 
 
 
+describe(ObstaclesNodeConfig, {
+    "scenario_file": ParamDoc("scenario YAML whose obstacles are broadcast (required)"),
+    "publish_rate": ParamDoc("broadcast grid t_k = k round(1e9 / rate) ns of sim time, driven "
+                             "by /clock", "Hz", "(0, 1000]"),
+    "prediction_horizon": ParamDoc("time covered by each obstacle_predictions LINE_STRIP", "s",
+                                   "[0, inf)"),
+    "prediction_points": ParamDoc("points per LINE_STRIP", "", "[2, inf)"),
+    "marker_height": ParamDoc("scale.z of the cylinders (display only)", "m", "(0, inf)"),
+    "frame_id": ParamDoc("frame of the markers"),
+    "include_scenario_obstacles": ParamDoc("false: broadcast only the tracked robots"),
+    "position_noise_std": ParamDoc("Gaussian position noise per axis; 0 = the scenario's "
+                                   "obstacle_noise_std", "m", "[0, inf)"),
+    "noise_seed": ParamDoc("noise at t depends only on (seed, t): reproducible", "",
+                         "[0, inf)"),
+    "use_estimator": ParamDoc("least-squares positions and velocities instead of the truth"),
+    "estimator_window": ParamDoc("samples in the sliding window of the estimator", "s",
+                                 "(0, inf)"),
+    "estimator_max_samples": ParamDoc("at most this many samples in the window", "", "[2, inf)"),
+    "estimator_sigma": ParamDoc("known noise for the standard errors; 0 = from the residuals",
+                                "m", "[0, inf)"),
+    "tracked_odometry_topics": ParamDoc("nav_msgs/Odometry topics of other robots to broadcast "
+                                        "as obstacles"),
+    "tracked_radii": ParamDoc("one radius per tracked topic", "m"),
+    "tracked_timeout": ParamDoc("a tracked robot without odometry for this long is dropped",
+                                "s", "(0, inf)"),
+    "tracked_id_offset": ParamDoc("marker id of the first tracked robot", "", "[0, inf)"),
+    "tracked_twist_in_child_frame": ParamDoc("true for robots whose twist is in child_frame_id "
+                                             "(REP 105)"),
+    "tracked_velocity_scale": ParamDoc("factor on the tracked robots' velocity; 0 = static at "
+                                       "the latest pose", "", "[0, 1]"),
+    "diagnostics_period": ParamDoc("sim time between /diagnostics messages", "s", "(0, inf)"),
+    "use_sim_time": ParamDoc("the node runs on sim time only (must be true)"),
+})
+
+
+def default_files() -> list:
+    """The installed defaults: obstacles_node.yaml (the node needs no plant model)."""
+    return [config_file("obstacles_node.yaml", "ballbot_obstacles")]
+
+
 class ObstaclesNode(Node):
     """The ROS side: /clock and odometry in, MarkerArray and diagnostics out."""
 
@@ -119,7 +162,6 @@ class ObstaclesNode(Node):
             Parameter("use_sim_time", Parameter.Type.BOOL, True)])
         self.config = config
         self.scenario = scenario
-        self._declare_read_only(config)
         pos, vel, rad = scenario.obstacle_arrays()
         if not config.include_scenario_obstacles:
             pos, vel, rad = pos[:0], vel[:0], rad[:0]
@@ -156,15 +198,6 @@ class ObstaclesNode(Node):
             f"{scenario.name}: {len(rad)} obstacles, {len(config.tracked_odometry_topics)} "
             f"tracked robots, {config.publish_rate:g} Hz on the sim-time grid")
 
-    def _declare_read_only(self, config: ObstaclesNodeConfig) -> None:
-        """Expose the (already validated) parameters for introspection (ros2 param get)."""
-        descriptor = ParameterDescriptor(read_only=True)
-        for name, value in to_flat_dict(config).items():
-            if name == "use_sim_time" or (isinstance(value, list) and not value):
-                continue
-            self.declare_parameter(name, value, descriptor)
-
-    # -- inputs --------------------------------------------------------------------------
     def _on_odom(self, index: int, msg: Odometry) -> None:
         frame = msg.header.frame_id
         p, q, tw = msg.pose.pose.position, msg.pose.pose.orientation, msg.twist.twist.linear
@@ -250,7 +283,8 @@ def make_node(config: ObstaclesNodeConfig, ros_args: list[str]):
 
 
 def main(argv: list[str] | None = None) -> int:
-    return run_node(NODE_NAME, __doc__.splitlines()[0], ObstaclesNodeConfig, make_node, argv)
+    return run_node(NODE_NAME, __doc__.splitlines()[0], ObstaclesNodeConfig, make_node, argv,
+                    default_files=default_files)
 
 
 if __name__ == "__main__":

@@ -36,6 +36,7 @@ import casadi
 import numpy as np
 
 from ballbot_msgs_py.config import require
+from ballbot_msgs_py.param_specs import ParamDoc, describe
 
 N_Q = 5
 N_X = 10
@@ -70,6 +71,20 @@ class ModelParams:
     def replace(self, **changes: float) -> "ModelParams":
         """A copy with some fields changed (validated again)."""
         return dataclasses.replace(self, **changes)
+
+
+describe(ModelParams, {
+    "m_a": ParamDoc("body mass, wheels included (Table 1)", "kg", "(0, inf)"),
+    "m_b": ParamDoc("ball mass", "kg", "(0, inf)"),
+    "r_b": ParamDoc("ball radius", "m", "(0, inf)"),
+    "r_c": ParamDoc("omniwheel radius", "m", "(0, inf)"),
+    "J_a": ParamDoc("body inertia about its centre of mass, diagonal [x, y, z]", "kg m^2"),
+    "J_b": ParamDoc("ball inertia", "kg m^2", "(0, inf)"),
+    "J_c": ParamDoc("omniwheel inertia about its axle", "kg m^2", "(0, inf)"),
+    "l": ParamDoc("distance from the ball centre to the body's centre of mass", "m", "(0, inf)"),
+    "g": ParamDoc("gravitational acceleration", "m/s^2", "(0, inf)"),
+    "wheel_zenith_deg": ParamDoc("zenith angle alpha of the omniwheel contacts", "deg", "(0, 90)"),
+})
 
 
 def rotation_matrix(phi_x, phi_y, phi_z):

@@ -36,6 +36,7 @@ import numpy as np
 
 from ballbot_msgs_py.config import require
 from ballbot_msgs_py.stamps import NS_PER_S
+from ballbot_msgs_py.param_specs import ParamDoc, describe
 from ballbot_sim.dynamics import BallbotModel, ModelParams
 
 MODES = ("lockstep", "realtime")
@@ -79,6 +80,7 @@ class SimConfig:
     min_ground_truth_subscribers: int = 0
     min_clock_subscribers: int = 0
     compile: bool = True
+    scenario_file: str = ""
     model: ModelParams = field(default_factory=ModelParams)
 
     def __post_init__(self) -> None:
@@ -163,6 +165,47 @@ class SimConfig:
         q0 = (np.array(self.initial_states, dtype=float).reshape(n, 5) if self.initial_states
               else np.tile(np.array(self.initial_state, dtype=float), (n, 1)))
         return np.hstack([q0, np.zeros((n, 5))])
+
+
+describe(SimConfig, {
+    "integration_rate": ParamDoc("RK4 integration rate; a whole number of ns per step",
+                                 "Hz", "(0, inf)"),
+    "measurement_rate": ParamDoc("rate of ballbot/measurement (shared by sim and ESO, in "
+                                 "model.yaml); a multiple of the integration period", "Hz",
+                                 "(0, inf)"),
+    "control_rate": ParamDoc("control grid (shared by sim, ESO and NMPC, in model.yaml); "
+                             "lockstep waits for the command of each instant", "Hz", "(0, inf)"),
+    "clock_rate": ParamDoc("rate of /clock; its period must divide the control period", "Hz",
+                           "(0, inf)"),
+    "ground_truth_rate": ParamDoc("rate of ballbot/ground_truth/{odom,state}", "Hz", "(0, inf)"),
+    "diagnostics_rate": ParamDoc("rate of /diagnostics, sim time", "Hz", "(0, inf)"),
+    "mode": ParamDoc("lockstep (waits for every command: reproducible) or realtime (wall-clock "
+                     "paced)"),
+    "torque_limit": ParamDoc("saturation of each wheel torque in the plant (shared by sim and "
+                             "ESO, in model.yaml)", "N m", "(0, inf)"),
+    "disturbance": ParamDoc("paper: D(t) of eq. (26); none: no disturbance"),
+    "initial_state": ParamDoc("q0 = [x, y, phi_x, phi_y, phi_z] at t = 0, zero velocity",
+                              "m, m, rad, rad, rad"),
+    "initial_states": ParamDoc("several plants: 5 values per entry of robot_namespaces, "
+                               "flattened; [] = every plant at initial_state",
+                               "m, m, rad, rad, rad"),
+    "robot_namespaces": ParamDoc("one plant per namespace; [\"\"] = one plant in the node's own "
+                                 "namespace"),
+    "duration": ParamDoc("sim time at which the run ends; 0 = run until stopped", "s",
+                         "[0, inf)"),
+    "resend_timeout": ParamDoc("lockstep: re-send the measurement when no command came within "
+                               "this", "wall s", "(0, inf)"),
+    "start_timeout": ParamDoc("give up when the peers are not there after this; 0 = wait "
+                              "forever", "wall s", "[0, inf)"),
+    "min_ground_truth_subscribers": ParamDoc("wait for this many ground_truth/state "
+                                             "subscribers before t = 0", "", "[0, inf)"),
+    "min_clock_subscribers": ParamDoc("wait for this many /clock subscribers before t = 0", "",
+                                      "[0, inf)"),
+    "compile": ParamDoc("compile the RK4 integrator to C (cached)"),
+    "scenario_file": ParamDoc("scenario YAML whose initial state(s), robot namespaces and "
+                              "disturbance replace the defaults; explicit parameters still win; "
+                              "\"\" = none"),
+})
 
 
 def saturate(u: np.ndarray, limit: float) -> tuple[np.ndarray, bool]:

@@ -1,9 +1,12 @@
 """``sim_node``: the true ballbot plant(s) on the ROS graph, in lockstep or in real time.
 
-Run::
+Run (the installed defaults, model.yaml and sim_node.yaml, load by themselves)::
 
-    python -m ballbot_sim.sim_node --params-file config/model.yaml \
-        --params-file config/sim_node.yaml [-p name:=value] [--ros-args -r __ns:=/robot1]
+    sim_node [--ros-args [-p scenario_file:=SCENARIO.yaml] [--params-file FILE] [-p name:=value]
+             [-r __ns:=/robot1]]
+
+``scenario_file`` sets the initial state(s), the robot namespaces and the disturbance from a
+scenario (:mod:`ballbot_msgs_py.scenario`); parameters given explicitly still win.
 
 Publishes ``ballbot/measurement`` at every measurement instant, ``/clock`` at ``clock_rate``
 (every control instant is a tick), ``ballbot/ground_truth/{odom,state}`` at the ground-truth rate
@@ -61,6 +64,8 @@ from ballbot_msgs_py import conversions as cv
 from ballbot_msgs_py import topics
 from ballbot_msgs_py.node_runtime import run_node
 from ballbot_msgs_py.qos import CLOCK, DIAGNOSTICS, STREAM, TF, subscribe
+from ballbot_msgs_py.resources import config_file
+from ballbot_msgs_py.scenario import load_scenario
 from ballbot_sim.errors import EXIT_SIM_ERROR, SimError
 from ballbot_sim.dynamics import BallbotModel
 from ballbot_sim.robot_model import wheel_quaternion
@@ -357,6 +362,24 @@ class SimNode(Node):
         self._stop()
 
 
+def scenario_parameters(path: str) -> dict:
+    """The simulator's parameters a scenario implies: plants, initial states, disturbance."""
+    scenario = load_scenario(path)
+    specs = scenario.robot_specs
+    out: dict = {"disturbance": scenario.disturbance}
+    if len(specs) == 1 and not specs[0].namespace:
+        out["initial_state"] = [float(v) for v in specs[0].initial_state]
+    else:
+        out["robot_namespaces"] = [s.namespace.strip("/") for s in specs]
+        out["initial_states"] = [float(v) for s in specs for v in s.initial_state]
+    return out
+
+
+def default_files() -> list:
+    """The installed defaults: the shared model and rates, then sim_node.yaml."""
+    return [config_file("model.yaml", "ballbot_sim"), config_file("sim_node.yaml", "ballbot_sim")]
+
+
 def main(argv=None) -> int:
     """Entry point; returns the exit code (0 done or stopped, 1 sim failure, 2 bad config)."""
     holder: list[SimNode] = []
@@ -366,7 +389,8 @@ def main(argv=None) -> int:
         return holder[0]
 
     code = run_node(NODE_NAME, "Ballbot plant simulator (lockstep or real time).",
-                    SimConfig, make, argv)
+                    SimConfig, make, argv, default_files=default_files,
+                    scenario_values=scenario_parameters)
     if code == 0 and holder and holder[0].exit_code:
         print(f"{NODE_NAME}: error: simulation failed (see log)", file=sys.stderr)
         return holder[0].exit_code

@@ -44,6 +44,7 @@ from ballbot_control.nmpc.fallback import Fallback, discrete_linearization, dlqr
 from ballbot_control.nmpc.solvers import SOLVERS, OcpProblem, make_solver
 from ballbot_msgs_py.config import require
 from ballbot_sim.dynamics import N_Q, N_U, N_X
+from ballbot_msgs_py.param_specs import ParamDoc, describe
 
 QP_SOLVERS = ("osqp", "qpoases", "hpipm", "qrqp", "daqp", "piqp", "proxqp")
 
@@ -126,6 +127,46 @@ class NmpcConfig:
     def replace(self, **changes) -> "NmpcConfig":
         """A validated copy with some fields changed."""
         return dataclasses.replace(self, **changes)
+
+
+describe(NmpcConfig, {
+    "horizon": ParamDoc("prediction horizon T (Table 1)", "s", "(0, inf)"),
+    "step": ParamDoc("shooting interval; N = horizon / step must be whole", "s", "(0, inf)"),
+    "control_period": ParamDoc("set by nmpc_node from control_rate", "s", derived=True),
+    "solver": ParamDoc("sqp_rti (real-time iterations) or ipopt (the reference)"),
+    "qp_solver": ParamDoc("QP solver of the RTI: " + ", ".join(QP_SOLVERS)),
+    "sqp_iterations": ParamDoc("Gauss-Newton SQP iterations per control step", "", "[0, inf)"),
+    "initial_sqp_iterations": ParamDoc("SQP iterations of the first (cold) step", "",
+                                       "[0, inf)"),
+    "max_iter": ParamDoc("IPOPT iteration limit", "", "[0, inf)"),
+    "ipopt_hessian": ParamDoc("IPOPT Hessian: exact or limited-memory"),
+    "compile": ParamDoc("compile the RTI's stage functions to C (cached)"),
+    "weights_q": ParamDoc("stage weights on q - q_r (Table 1: Q = I5), each >= 0"),
+    "weights_qdot": ParamDoc("stage weights on q_dot - q_dot_r, each >= 0"),
+    "weights_u": ParamDoc("stage weights on the wheel torques, each > 0"),
+    "torque_limit": ParamDoc("NMPC bound on each wheel torque (below the plant's saturation)",
+                             "N m", "(0, inf)"),
+    "tilt_limit_deg": ParamDoc("bound on |phi_x| and |phi_y| over the horizon", "deg",
+                               "(0, 90)"),
+    "use_cbf": ParamDoc("ablation: false removes the CBF obstacle constraints"),
+    "use_disturbance_compensation": ParamDoc("ablation: false ignores the ESO's d_hat"),
+    "cbf_lambda": ParamDoc("CBF decay rate lambda (Table 1); gamma = 1 - exp(-lambda step)",
+                           "1/s", "(0, inf)"),
+    "robot_radius": ParamDoc("added to every obstacle radius", "m", "[0, inf)"),
+    "safety_margin": ParamDoc("added as well (the CBF holds at the shooting nodes only)", "m",
+                              "[0, inf)"),
+    "max_obstacles": ParamDoc("obstacle slots in the problem (the nearest relevant ones)", "",
+                              "[0, inf)"),
+    "reach_speed": ParamDoc("speed the robot may add within the horizon (relevance test)",
+                            "m/s", "[0, inf)"),
+    "relevance_margin": ParamDoc("distance beyond reach at which an obstacle still counts", "m"),
+    "slack_weight_l1": ParamDoc("L1 penalty on the CBF slack", "1/m^2", "[0, inf)"),
+    "slack_weight_l2": ParamDoc("L2 penalty on the CBF slack", "1/m^4", "(0, inf)"),
+    "tilt_slack_weight_l1": ParamDoc("L1 penalty on the tilt-bound slack", "1/rad", "[0, inf)"),
+    "tilt_slack_weight_l2": ParamDoc("L2 penalty on the tilt-bound slack", "1/rad^2",
+                                     "(0, inf)"),
+    "time_budget": ParamDoc("set by nmpc_node (realtime mode only)", "wall s", derived=True),
+})
 
 
 @dataclass(frozen=True)

@@ -40,6 +40,7 @@ from ballbot_msgs_py.config import require
 from ballbot_msgs_py.errors import MessageError
 from ballbot_msgs_py.qos import RELIABLE_INPUT, STREAM_INPUT, subscribe
 from ballbot_msgs_py.stamps import stamp_to_ns
+from ballbot_msgs_py.param_specs import ParamDoc, describe
 TWIST_STAMPED = "ballbot/cmd_vel_stamped"
 
 
@@ -73,6 +74,28 @@ class ReferenceInputsConfig:
         return ReferenceSourcesConfig(self.nominal_speed, self.cmd_vel_timeout,
                                       self.stop_deceleration, self.max_cmd_speed,
                                       self.max_cmd_yaw_rate)
+
+
+describe(ReferenceInputsConfig, {
+    "nominal_speed": ParamDoc("speed towards a goal and along a plan without pose stamps",
+                              "m/s", "(0, inf)"),
+    "cmd_vel_timeout": ParamDoc("a velocity command older than this stops the robot", "s",
+                                "(0, inf)"),
+    "stop_deceleration": ParamDoc("deceleration of a stop", "m/s^2", "(0, inf)"),
+    "max_cmd_speed": ParamDoc("velocity commands are clipped to this speed", "m/s",
+                              "(0, inf)"),
+    "max_cmd_yaw_rate": ParamDoc("velocity commands are clipped to this yaw rate", "rad/s",
+                                 "[0, inf)"),
+    "plan_topic": ParamDoc("nav_msgs/Path to follow (pose stamps = when to be there); "
+                           "\"\" disables it"),
+    "goal_topic": ParamDoc("geometry_msgs/PoseStamped goal; \"\" disables it"),
+    "cmd_vel_topic": ParamDoc("geometry_msgs/Twist velocity command in base_link; \"\" "
+                              "disables it"),
+    "cmd_vel_stamped_topic": ParamDoc("geometry_msgs/TwistStamped velocity command; \"\" "
+                                      "disables it"),
+    "warning_period": ParamDoc("least time between two warnings about one input kind",
+                               "wall s", "(0, inf)"),
+})
 
 
 class MalformedReference(ValueError):

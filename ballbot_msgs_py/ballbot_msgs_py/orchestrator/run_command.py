@@ -36,9 +36,8 @@ from ballbot_msgs_py.params import read_yaml_file
 from ballbot_msgs_py.orchestrator.domains import MAX_DOMAIN_ID, acquire_domain
 from ballbot_msgs_py.orchestrator.supervisor import Supervisor, describe_exit
 
-from ballbot_msgs_py.resources import config_dir, package_roots
+from ballbot_msgs_py.resources import package_roots
 
-CONFIG = config_dir()
 EXIT_OK, EXIT_NODE_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 NODE_NAMES = ("sim_node", "eso_node", "nmpc_node", "obstacles_node")
 MODULES = {"sim_node": "ballbot_sim.sim_node", "eso_node": "ballbot_control.eso_node",
@@ -46,8 +45,6 @@ MODULES = {"sim_node": "ballbot_sim.sim_node", "eso_node": "ballbot_control.eso_
            "obstacles_node": "ballbot_obstacles.obstacles_node"}
 #: The controller reports every solve (one status per control step at 50 Hz) for the summary.
 NMPC_DIAGNOSTICS_PERIOD = 0.02
-#: Nodes that read the plant model (config/model.yaml); the obstacle node does not.
-MODEL_NODES = ("sim_node", "eso_node", "nmpc_node")
 #: Velocity factor on the other robots as obstacles (obstacles_node tracked_velocity_scale).
 TRACKED_VELOCITY_SCALE = 0.5
 DISCOVERY_RANGES = ("LOCALHOST", "SUBNET", "SYSTEM_DEFAULT", "OFF")
@@ -85,38 +82,22 @@ def check_params_file(path: str) -> None:
             raise ConfigError(f"{path}: {key}: unknown node (known: {', '.join(NODE_NAMES)})")
 
 
-def sim_overrides(scenario, duration: float, mode: str) -> list[str]:
-    """The simulator's parameters from the scenario: plants, initial states, disturbance."""
-    specs = scenario.robot_specs
-    out = [f"mode:={mode}", f"duration:={float(duration)!r}",
-           f"disturbance:={scenario.disturbance}"]
-    if len(specs) == 1 and not specs[0].namespace:
-        out.append(f"initial_state:={json.dumps([float(v) for v in specs[0].initial_state])}")
-    else:
-        out.append(f"robot_namespaces:={json.dumps([s.namespace.strip('/') for s in specs])}")
-        out.append("initial_states:=" + json.dumps(
-            [float(v) for s in specs for v in s.initial_state]))
-    return out
-
-
 def node_argv(node: str, namespace: str, options: RunOptions, scenario_path: str,
               duration: float, others: tuple = (), scenario=None) -> list[str]:
-    """Command line of one node: model + node parameter files, overrides, namespace.
+    """Command line of one node: standard ROS arguments only (the node loads its installed
+    defaults itself), then the user's ``--params`` file, the run's overrides, the namespace.
 
     ``others`` are the other robots' RobotSpecs: the obstacle node tracks their ``ballbot/odom``.
     """
-    argv = [sys.executable, "-m", MODULES[node]]
-    if node in MODEL_NODES:
-        argv += ["--params-file", str(CONFIG / "model.yaml")]
-    own = CONFIG / f"{node}.yaml"
-    if own.exists():
-        argv += ["--params-file", str(own)]
+    argv = [sys.executable, "-m", MODULES[node], "--ros-args"]
     if options.params:
         argv += ["--params-file", str(Path(options.params).resolve())]
     overrides: list[str] = []
     mode = "realtime" if options.realtime else "lockstep"
     if node == "sim_node":
-        overrides += sim_overrides(scenario, duration, mode)
+        # the sim takes the plants, initial states and disturbance from the scenario itself
+        overrides += [f"scenario_file:={scenario_path}", f"mode:={mode}",
+                      f"duration:={float(duration)!r}"]
         # the monitor (and the recorder) must be matched before t = 0, or a bag or the
         # summary would start a few instants late, depending on the machine's load
         overrides.append(f"min_ground_truth_subscribers:={2 if options.bag else 1}")
@@ -157,7 +138,7 @@ def node_argv(node: str, namespace: str, options: RunOptions, scenario_path: str
     for item in overrides:
         argv += ["-p", item]
     if namespace:
-        argv += ["--ros-args", "-r", f"__ns:=/{namespace.strip('/')}"]
+        argv += ["-r", f"__ns:=/{namespace.strip('/')}"]
     return argv
 
 

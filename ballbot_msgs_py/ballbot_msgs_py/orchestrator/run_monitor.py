@@ -149,6 +149,17 @@ class RunMonitor(Node):
             self.create_subscription(JointState, robot_topic(ns, topics.ESTIMATE),
                                      self._adder(self.estimate[ns]), STREAM)
         self.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diagnostics, STREAM)
+        # A subscriber with the default (volatile) QoS gets no history from this transient-local
+        # publisher: each plan goes out again whenever a new subscriber has matched, in any order.
+        self._plan_matches = [0] * len(self._plans)
+        self.create_timer(0.1, self._republish_on_match)
+
+    def _republish_on_match(self) -> None:
+        for i, (pub, plan) in enumerate(self._plans):
+            matched = pub.get_subscription_count()
+            if matched > self._plan_matches[i]:
+                pub.publish(plan)
+            self._plan_matches[i] = matched
 
     def _adder(self, track: _Track, truth: bool = False):
         def callback(msg: JointState) -> None:
