@@ -93,7 +93,7 @@ INPUTS = {
 
 def test_reference_inputs_qos_matrix(ros_node, node_processes, tmp_path):
     node, executor = ros_node
-    host = NodeProcess("tests.reference_host", ["-p", "warning_period:=0.01"], tmp_path)
+    host = NodeProcess("tests.reference_host", ["--ros-args", "-p", "warning_period:=0.01"], tmp_path)
     node_processes.append(host)
     counts: list[dict[str, str]] = []
     node.create_subscription(DiagnosticArray, "/reference_counts",
@@ -138,8 +138,7 @@ def test_tracked_odometry_qos_matrix(ros_node, node_processes, tmp_path):
     names = list(PROFILES)
     topics = [f"/{p}_robot/ballbot/odom" for p in names]
     obstacles = NodeProcess("ballbot_obstacles.obstacles_node", [
-        "--params-file", str(CONFIG / "obstacles_node.yaml"),
-        "-p", f"scenario_file:={CONFIG / 'scenarios' / 'paper_static.yaml'}",
+        "--ros-args", "-p", f"scenario_file:={CONFIG / 'scenarios' / 'paper_static.yaml'}",
         "-p", "include_scenario_obstacles:=false",
         "-p", f"tracked_odometry_topics:=[{','.join(topics)}]",
         "-p", "tracked_radii:=[0.2,0.2,0.2]", "-p", "tracked_timeout:=100.0"], tmp_path)

@@ -11,8 +11,8 @@ from ballbot_control.eso_node import EsoNodeConfig
 from ballbot_control.nmpc_node import NmpcNodeConfig
 from ballbot_msgs_py.config import from_mapping
 from ballbot_msgs_py.errors import ConfigError
-from ballbot_msgs_py.param_specs import build_config, nest, parameter_specs
-from ballbot_msgs_py.params import file_sections, section_kind
+from ballbot_msgs_py.param_specs import build_config, parameter_specs
+from ballbot_msgs_py.params import file_sections, nest, section_kind
 from ballbot_msgs_py.ros_params import resolve
 from ballbot_obstacles.obstacles_node import ObstaclesNodeConfig
 from ballbot_sim.sim_core import SimConfig

@@ -26,6 +26,7 @@ from typing import Any
 
 from ballbot_msgs_py.config import from_mapping
 from ballbot_msgs_py.errors import ConfigError
+from ballbot_msgs_py.params import nest
 
 _INTERVAL = re.compile(r"^\s*([\[(])\s*([^,\s]+)\s*,\s*([^\]\s)]+)\s*([\])])\s*$")
 
@@ -176,18 +177,6 @@ def check_range(spec: ParamSpec, value: Any) -> None:
     if below or above or (isinstance(value, float) and math.isnan(value)):
         unit = f" {spec.doc.unit}" if spec.doc.unit else ""
         raise ConfigError(f"{spec.name}: must be in {spec.doc.interval}{unit}, got {value!r}")
-
-
-def nest(values: Mapping[str, Any]) -> dict[str, Any]:
-    """``{"model.m_a": 1}`` -> ``{"model": {"m_a": 1}}``."""
-    out: dict[str, Any] = {}
-    for key, value in values.items():
-        node = out
-        parts = key.split(".")
-        for part in parts[:-1]:
-            node = node.setdefault(part, {})
-        node[parts[-1]] = value
-    return out
 
 
 def build_config(cls: type, values: Mapping[str, Any]) -> tuple[Any, dict[str, Any]]:

@@ -121,3 +121,30 @@ def ros_args_files_and_overrides(ros_args: list[str]) -> tuple[list[str], list[s
             i += 1
         i += 1
     return files, names
+
+
+def load_parameter_files(files, node_name: str, namespace: str = "/") -> dict[str, Any]:
+    """Every value of ``files`` addressed to ``node_name``, nested (``{"model": {"m_a": ..}}``).
+
+    Wildcard sections first, then the node's own, file after file. The values are not checked
+    against any config (tools that read one group, e.g. ``model``, use this).
+    """
+    fqn = "/" + "/".join(p for p in (namespace.strip("/"), node_name) if p)
+    flat: dict[str, Any] = {}
+    for path in files:
+        named, wildcard = file_sections(path, fqn)
+        flat.update(wildcard)
+        flat.update(named)
+    return nest(flat)
+
+
+def nest(values: Mapping[str, Any]) -> dict[str, Any]:
+    """``{"model.m_a": 1}`` -> ``{"model": {"m_a": 1}}`` (the inverse of :func:`flatten`)."""
+    out: dict[str, Any] = {}
+    for key, value in values.items():
+        node = out
+        parts = key.split(".")
+        for part in parts[:-1]:
+            node = node.setdefault(part, {})
+        node[parts[-1]] = value
+    return out

@@ -45,7 +45,6 @@ ground truth and a diagnostics status "finished", and exits 0.
 
 from __future__ import annotations
 
-import os
 import re
 import sys
 import time
