@@ -149,3 +149,22 @@ def test_interrupted_campaign_leaves_nothing_running_and_resumes(tmp_path):
     assert [r["run_id"] for r in rows] == ["crossing_000_v0", "tilted_start_000_v0",
                                            "broken_000_v0"]
     assert [r["status"] for r in rows] == ["completed", "completed", "failed"]
+
+
+def test_a_run_over_its_wall_timeout_is_recorded_and_stopped(tmp_path):
+    import dataclasses
+
+    from ballbot_msgs_py.campaign.plan import plan_runs
+    from ballbot_msgs_py.campaign.runner import execute
+    from ballbot_msgs_py.campaign.spec import load_spec
+
+    base = os.environ.get("BALLBOT_CAMPAIGN_DOMAIN_BASE")
+    task = plan_runs(load_spec(SMOKE), tmp_path, REPO / "config" / "model.yaml", 1,
+                     domain_base=int(base) if base else None, domain_count=8)[0]
+    started = time.monotonic()
+    result = execute(dataclasses.replace(task, timeout_s=4.0))   # start-up alone takes longer
+    assert result["row"]["status"] == "timeout"
+    assert "wall timeout of 4 s" in result["row"]["reason"]
+    assert result["row"]["success"] is False
+    assert time.monotonic() - started < 4.0 + 40.0      # SIGINT, then the run's own clean stop
+    assert _wait_gone(str(tmp_path)) == []

@@ -142,3 +142,26 @@ def test_summary_markdown_tables():
     table = [ln for ln in text.splitlines() if ln.startswith("| crossing | use_cbf=false")]
     assert table and "| 3 | 3 | 2/3 (67 %) | 1 |" in table[0]
     assert "runs/crossing_000_v1/scenario.yaml" in text and "![clearance.png]" in text
+
+
+def test_progress_bar_on_a_tty_and_lines_otherwise():
+    from ballbot_msgs_py.campaign.execution import Progress
+
+    ok = row_from_summary(_task(), "completed", "", SUMMARY, 12.0)
+    bad = row_from_summary(_task(), "failed", "node nmpc_node died", None, 2.0)
+    tty = io.StringIO()
+    bar = Progress(total=4, already=1, stream=tty, tty=True)
+    bar.update(ok)
+    bar.update(bad)
+    bar.close()
+    text = tty.getvalue()
+    assert text.startswith("\r[") and "3/4 pass 1 fail 1" in text and "ETA 0m" in text
+    assert text.count("\n") == 1                       # one line, redrawn in place
+    plain = io.StringIO()
+    lines = Progress(total=2, already=0, stream=plain, tty=False)
+    lines.update(ok)
+    lines.update(bad)
+    out = plain.getvalue().splitlines()
+    assert out[0].startswith("[1/2] crossing_000_v1: completed, success, clearance 0.120 m")
+    assert out[1].startswith("[2/2] crossing_000_v1: failed (node nmpc_node died), no success")
+    assert "\r" not in plain.getvalue()
