@@ -150,12 +150,12 @@ def test_progress_bar_on_a_tty_and_lines_otherwise():
     ok = row_from_summary(_task(), "completed", "", SUMMARY, 12.0)
     bad = row_from_summary(_task(), "failed", "node nmpc_node died", None, 2.0)
     tty = io.StringIO()
-    bar = Progress(total=4, already=1, stream=tty, tty=True)
+    bar = Progress(total=4, already=1, stream=tty, tty=True, passed=0)
     bar.update(ok)
     bar.update(bad)
     bar.close()
     text = tty.getvalue()
-    assert text.startswith("\r[") and "3/4 pass 1 fail 1" in text and "ETA 0m" in text
+    assert text.startswith("\r[") and "3/4 pass 1 fail 2" in text and "ETA 0m" in text
     assert text.count("\n") == 1                       # one line, redrawn in place
     plain = io.StringIO()
     lines = Progress(total=2, already=0, stream=plain, tty=False)

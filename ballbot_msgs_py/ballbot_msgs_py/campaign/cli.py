@@ -129,7 +129,8 @@ def _run(prog, spec, tasks, out, jobs, scheduler) -> int:
     print(f"{prog} {spec.name}: {len(tasks)} runs ({len(finished)} already finished, "
           f"{len(pending)} to run) on a {engine}; seed {spec.seed}; output {out}",
           file=sys.stderr, flush=True)
-    collector.progress = Progress(len(tasks), len(finished))
+    collector.progress = Progress(len(tasks), len(finished), passed=sum(
+        bool(collector.results[r]["row"].get("success")) for r in finished))
     wall0 = time.monotonic()
     completed = True
     try:

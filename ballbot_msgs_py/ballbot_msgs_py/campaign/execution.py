@@ -28,11 +28,13 @@ from ballbot_msgs_py.campaign.runner import RunTask, execute, request_stop
 class Progress:
     """A progress bar with ETA and pass/fail counts on a TTY; one plain line per run otherwise."""
 
-    def __init__(self, total: int, already: int, stream=None, tty: bool | None = None):
+    def __init__(self, total: int, already: int, stream=None, tty: bool | None = None,
+                 passed: int = 0):
+        """``already`` runs finished before (``passed`` of them with success)."""
         self.stream = stream or sys.stderr
         self.tty = self.stream.isatty() if tty is None else tty
         self.total, self.done, self.already = total, already, already
-        self.passed = self.failed = 0
+        self.passed, self.failed = passed, already - passed
         self.t0 = time.monotonic()
 
     def eta(self) -> str:
