@@ -42,37 +42,42 @@ def mcap_summary_counts(mcap_path: Path) -> dict[str, int]:
     return {ch.topic: by_id.get(cid, 0) for cid, ch in summary.channels.items()}
 
 
-def rosbags_deserialize(typestore, raw: bytes, msgtype: str):
-    """rosbags' CDR deserializer, tolerating Fast CDR's trailing alignment.
+#: Most bytes rclpy.serialization.serialize_message leaves after the CDR payload.
+SERIALIZE_MESSAGE_SLACK = 8
 
-    Fast CDR (Jazzy's rmw_fastrtps) aligns to 8 after the length of an *empty* float64
-    sequence; rosbags does not. A JointState with empty velocity and effort (our measurement
-    topic) therefore ends up to 8 bytes after where rosbags stops reading, and rosbags' strict
-    size check (3 bytes of slack) rejects it. The bytes are the publisher's, kept untouched;
-    this accepts exactly that: at most 8 unread bytes.
+
+def rosbags_deserialize(typestore, raw: bytes, msgtype: str, strict: bool = True):
+    """rosbags' CDR deserializer; strict (its own size check) unless told otherwise.
+
+    Messages that travelled through the middleware (every live bag) are byte-exact and are
+    read strictly. ``strict=False`` is only for bytes made in-process by
+    ``rclpy.serialization.serialize_message``: it sizes its result with rmw's size estimate,
+    which counts 8 bytes more than the payload after an empty ``float64[]`` (a JointState with empty velocity and effort is 8 bytes longer than its CDR), and
+    rosbags' check allows 3 bytes of slack. Then at most 8 unread bytes are accepted.
     """
     from rosbags.serde import SerdeError
 
     try:
         return typestore.deserialize_cdr(raw, msgtype)
     except SerdeError as exc:
-        if "size mismatch" not in str(exc):
+        if strict or "size mismatch" not in str(exc):
             raise
         msgdef = typestore.get_msgdef(msgtype)
         func = msgdef.deserialize_cdr_le if raw[1] else msgdef.deserialize_cdr_be
         message, pos = func(raw[4:], 0, msgdef.cls, typestore)
-        assert len(raw) - 4 - pos <= 8, f"{len(raw) - 4 - pos} unexplained trailing bytes"
+        unread = len(raw) - 4 - pos
+        assert unread <= SERIALIZE_MESSAGE_SLACK, f"{unread} unexplained trailing bytes"
         return message
 
 
-def read_with_rosbags(path: Path) -> Counter:
+def read_with_rosbags(path: Path, strict: bool = True) -> Counter:
     """Read and deserialize every message with rosbags' AnyReader; per-topic counts."""
     from rosbags.highlevel import AnyReader
 
     counts: Counter = Counter()
     with AnyReader([Path(path)]) as reader:
         for connection, _t, raw in reader.messages():
-            rosbags_deserialize(reader.typestore, raw, connection.msgtype)
+            rosbags_deserialize(reader.typestore, raw, connection.msgtype, strict=strict)
             counts[connection.topic] += 1
         for connection in reader.connections:
             counts.setdefault(connection.topic, 0)
@@ -86,14 +91,18 @@ def metadata_counts(bag_dir: Path) -> dict[str, int]:
             for t in info["topics_with_message_count"]}
 
 
-def check_bag_independently(bag_dir: Path) -> dict[str, int]:
-    """All the cross-checks of the issue; returns the per-topic counts they agree on."""
+def check_bag_independently(bag_dir: Path, strict: bool = True) -> dict[str, int]:
+    """All the cross-checks of the issue; returns the per-topic counts they agree on.
+
+    ``strict=False`` only for bags whose payloads come from ``serialize_message`` (see
+    :func:`rosbags_deserialize`); recorded bags must pass strictly.
+    """
     mcap_path = mcap_file_of(bag_dir)
     meta = metadata_counts(bag_dir)
     summary = mcap_summary_counts(mcap_path)
     assert summary == meta
     decoded = decode_with_mcap_ros2(mcap_path)
     assert {k: v for k, v in meta.items() if v} == dict(decoded)
-    assert read_with_rosbags(bag_dir) == Counter(meta)
-    assert read_with_rosbags(mcap_path) == Counter(meta)
+    assert read_with_rosbags(bag_dir, strict) == Counter(meta)
+    assert read_with_rosbags(mcap_path, strict) == Counter(meta)
     return meta

@@ -158,14 +158,16 @@ def write_bag(path: Path, n: int = 600, chunk_size: int = 8192, **kw) -> list[tu
 
 def test_written_bag_is_read_by_mcap_ros2_and_rosbags_with_consistent_counts(tmp_path):
     write_bag(tmp_path / "bag")
-    counts = check_bag_independently(tmp_path / "bag")
+    # payloads from serialize_message: up to 8 bytes of its size estimate after the CDR
+    counts = check_bag_independently(tmp_path / "bag", strict=False)
     assert counts == {"/js": 600, "/odom": 300, "/empty": 0}
 
 
 @pytest.mark.parametrize("compression", ["zstd", "lz4"])
 def test_compressed_chunks_are_read_by_independent_readers(tmp_path, compression):
     write_bag(tmp_path / "bag", n=200, compression=compression)
-    assert check_bag_independently(tmp_path / "bag") == {"/js": 200, "/odom": 100, "/empty": 0}
+    assert check_bag_independently(tmp_path / "bag", strict=False) == {
+        "/js": 200, "/odom": 100, "/empty": 0}
 
 
 def test_rosbag2_layout_and_records(tmp_path):
@@ -427,3 +429,52 @@ def test_bag_commands_have_help(command):
 def test_decode_helper_sees_every_message(tmp_path):
     write_bag(tmp_path / "bag", n=20)
     assert decode_with_mcap_ros2(mcap_file_of(tmp_path / "bag")) == {"/js": 20, "/odom": 10}
+
+
+def test_serialize_message_leaves_8_bytes_after_an_empty_float64_sequence():
+    # The bytes on the wire are exact (live bags pass rosbags' strict check); the 8 extra bytes
+    # are rclpy.serialization.serialize_message's: its buffer is sized by rmw's estimate.
+    from rclpy.serialization import serialize_message
+    from rosbags.serde import SerdeError
+    from rosbags.typesys import Stores, get_typestore
+    from sensor_msgs.msg import JointState
+
+    from tests.bag_checks import rosbags_deserialize
+
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    raw = serialize_message(JointState(name=["a"], position=[1.0, 2.0, 3.0]))
+    with pytest.raises(SerdeError):
+        rosbags_deserialize(ts, raw, "sensor_msgs/msg/JointState")
+    message = rosbags_deserialize(ts, raw, "sensor_msgs/msg/JointState", strict=False)
+    exact = ts.serialize_cdr(message, "sensor_msgs/msg/JointState")
+    assert len(raw) - len(exact) == 8
+    full = serialize_message(JointState(name=["a"], position=[1.0], velocity=[2.0], effort=[3.0]))
+    assert rosbags_deserialize(ts, full, "sensor_msgs/msg/JointState").effort.tolist() == [3.0]
+    # the same message through the middleware (publisher -> raw subscription) is exact
+    assert len(_through_the_middleware(JointState(name=["a"], position=[1.0, 2.0, 3.0]))) == \
+        len(exact)
+
+
+def _through_the_middleware(msg) -> bytes:
+    import time
+
+    import rclpy
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node("cdr_probe", context=context)
+    got: list[bytes] = []
+    try:
+        pub = node.create_publisher(type(msg), "/cdr_probe", 10)
+        node.create_subscription(type(msg), "/cdr_probe", got.append, 10, raw=True)
+        executor = rclpy.executors.SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        deadline = time.monotonic() + 20.0
+        while not got and time.monotonic() < deadline:
+            pub.publish(msg)
+            executor.spin_once(timeout_sec=0.1)
+        assert got, "no message came back through the middleware"
+        return got[0]
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
