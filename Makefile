@@ -5,7 +5,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: venv precompile system-deps test test-fast demo bench soak campaign clean
+.PHONY: venv precompile system-deps js-deps test test-fast demo bench soak campaign clean
 
 venv: $(STAMP)
 
@@ -38,7 +38,15 @@ $(STAMP): requirements.txt $(foreach p,$(PACKAGES),$(p)/setup.py) $(wildcard too
 precompile: $(STAMP)
 	$(PY) -m ballbot_control.precompile
 
-test: $(STAMP) system-deps
+# Foxglove's own readers (npm packages of tests/js) for the bag and live-client tests; the tests
+# skip with the reason when Node or npm is missing.
+JS_DEPS := tests/js/node_modules/.package-lock.json
+js-deps: $(JS_DEPS)
+$(JS_DEPS): tests/js/package.json tests/js/package-lock.json
+	@if command -v npm >/dev/null 2>&1; then npm ci --no-audit --no-fund --prefix tests/js; \
+	  else echo "note: npm missing; the Foxglove tests will be skipped"; fi
+
+test: $(STAMP) system-deps js-deps
 	$(PY) -m pytest -q
 
 test-fast: $(STAMP)

@@ -31,5 +31,8 @@ setup(
     maintainer_email="ballbot@example.com",
     description="Topic names, QoS, conversions, config, scenario schema; MCAP bags, orchestrator",
     license="Apache-2.0",
-    entry_points={"console_scripts": ["ballbot = ballbot_msgs_py.orchestrator.main:main"]},
+    entry_points={"console_scripts": [
+        "ballbot = ballbot_msgs_py.orchestrator.main:main",
+        "foxglove_bridge = ballbot_msgs_py.bridge.foxglove_bridge:main",
+    ]},
 )

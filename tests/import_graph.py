@@ -43,7 +43,7 @@ CORE_PREFIXES = (
 #: Package ``__init__`` modules run before any core below them is imported, so they are cores.
 CORE_PACKAGES = ("ballbot_sim", "ballbot_control", "ballbot_obstacles", "ballbot_control.reference")
 TOOL_PREFIXES = ("ballbot_msgs_py.bag", "ballbot_msgs_py.orchestrator", "ballbot_msgs_py.analysis",
-                 "ballbot_msgs_py.campaign")
+                 "ballbot_msgs_py.campaign", "ballbot_msgs_py.bridge")
 
 
 def _under(name: str, prefix: str) -> bool:

@@ -39,6 +39,9 @@ def run_parser(prog: str = "run") -> argparse.ArgumentParser:
     p.add_argument("--discovery-range", default="LOCALHOST",
                    choices=("LOCALHOST", "SUBNET", "SYSTEM_DEFAULT", "OFF"),
                    help="ROS_AUTOMATIC_DISCOVERY_RANGE of the run (default LOCALHOST)")
+    p.add_argument("--foxglove", type=int, nargs="?", const=8765, default=None, metavar="PORT",
+                   help="also serve the run live to Foxglove on ws://127.0.0.1:PORT "
+                   "(default 8765; see foxglove_bridge --help)")
     p.add_argument("--quiet", action="store_true", help="no progress line and no summary table")
     return p
 
@@ -50,7 +53,7 @@ def run_main(argv: Sequence[str] | None = None, prog: str = "run") -> int:
         scenario_path=args.scenario, bag=args.bag, out=args.out, realtime=args.realtime,
         no_cbf=args.no_cbf, no_disturbance_compensation=args.no_disturbance_compensation,
         params=args.params, domain_id=args.domain_id, duration=args.duration,
-        discovery_range=args.discovery_range, quiet=args.quiet))
+        discovery_range=args.discovery_range, quiet=args.quiet, foxglove=args.foxglove))
 
 
 def report_parser(prog: str = "report") -> argparse.ArgumentParser:

@@ -67,6 +67,7 @@ class RunOptions:
     discovery_range: str = "LOCALHOST"
     progress: bool | None = None      # None: only on a TTY
     quiet: bool = False
+    foxglove: int | None = None       # port of the Foxglove bridge, None: no bridge
 
 
 def check_params_file(path: str) -> None:
@@ -146,6 +147,15 @@ def node_argv(node: str, namespace: str, options: RunOptions, scenario_path: str
 RECORDER_NICE = 10
 
 
+#: niceness of the Foxglove bridge: a viewer must never take CPU from the control loop
+BRIDGE_NICE = 10
+
+
+def bridge_argv(port: int) -> list[str]:
+    """The Foxglove bridge on ``port`` (loopback only; ``foxglove_bridge --host`` is wider)."""
+    return [sys.executable, "-m", "ballbot_msgs_py.bridge.foxglove_bridge", "--port", str(port)]
+
+
 def recorder_argv(bag_dir: str) -> list[str]:
     """The recorder of the bag issue, recording every topic."""
     return [sys.executable, "-m", "ballbot_msgs_py.orchestrator.main", "record", "-o", bag_dir, "--all",
@@ -221,6 +231,8 @@ def run(options: RunOptions) -> int:
                               f"got {options.domain_id}")
         if options.discovery_range not in DISCOVERY_RANGES:
             raise ConfigError(f"--discovery-range: must be one of {', '.join(DISCOVERY_RANGES)}")
+        if options.foxglove is not None and not 1 <= options.foxglove <= 65535:
+            raise ConfigError(f"--foxglove: port must be in 1..65535, got {options.foxglove}")
         if options.bag and Path(options.bag).exists() and any(Path(options.bag).iterdir()):
             raise ConfigError(f"--bag: {options.bag} exists and is not empty")
         # last: the domain stays taken until the run (and its last child) is gone
@@ -296,6 +308,12 @@ def _run(scenario, scenario_path, duration, options, env, out_dir, log_dir, stop
             # deadline misses in 600 s with the recorder at the nodes' priority)
             recorder = sup.start("recorder", recorder_argv(options.bag), nice=RECORDER_NICE)
             failure = _wait_recorder(monitor, recorder, stop)
+        if failure is None and options.foxglove is not None:
+            # before the nodes, so a viewer can connect while they start; niced like the recorder
+            bridge = sup.start("foxglove_bridge", bridge_argv(options.foxglove), nice=BRIDGE_NICE)
+            nodes.append(bridge)
+            _say(options, f"Foxglove: open a Foxglove WebSocket connection to "
+                          f"ws://127.0.0.1:{options.foxglove}")
         specs = scenario.robot_specs
 
         def start_nodes(kinds):

@@ -1,0 +1,1 @@
+"""Live bridges from the ROS graph to viewers (Foxglove)."""
