@@ -18,13 +18,14 @@ def test_plan_advertises_published_single_type_topics_and_withdraws_departed_one
     plan = policy.plan_channels(graph, pubs, {}, known_type=lambda t: not t.startswith("weird"))
     assert plan.advertise == {"/a": "std_msgs/msg/String", "/b": "nav_msgs/msg/Path"}
     assert plan.withdraw == ()
-    # next poll: /a lost its publisher, /b unchanged, /c is new, /gone vanished from the graph
+    # next poll: /a lost its publisher but is still on the graph (kept: a restarting publisher
+    # keeps its viewers), /b unchanged, /c is new, /gone left the graph
     served = {"/a": "std_msgs/msg/String", "/b": "nav_msgs/msg/Path", "/gone": "x/msg/Y"}
     graph = [("/a", ["std_msgs/msg/String"]), ("/b", ["nav_msgs/msg/Path"]),
              ("/c", ["std_msgs/msg/String"])]
     plan = policy.plan_channels(graph, {"/a": 0, "/b": 1, "/c": 1}, served)
     assert plan.advertise == {"/c": "std_msgs/msg/String"}
-    assert plan.withdraw == ("/a", "/gone")
+    assert plan.withdraw == ("/gone",)
 
 
 def test_plan_readvertises_a_topic_whose_type_changed():

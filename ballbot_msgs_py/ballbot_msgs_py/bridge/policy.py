@@ -2,8 +2,10 @@
 
 * :func:`plan_channels`: which graph topics to advertise or withdraw, from one poll of
   ``get_topic_names_and_types`` and the publisher counts. A topic is advertised once it has a
-  publisher and one type whose definition is known; it is withdrawn when its last publisher
-  leaves (or its type changes).
+  publisher and one type whose definition is known; it stays while it is on the graph (a
+  publisher that restarts, or the orchestrator's placeholders giving way to the nodes, keeps
+  the channel and a viewer's subscription) and is withdrawn when it leaves the graph or
+  changes type.
 * :class:`SubscriberCounts`: client subscriptions per channel. The bridge holds a ROS
   subscription only while the count is above zero, so with no client it costs nothing.
 * :func:`bridge_qos`: the QoS of the bridge's own subscription. Volatile topics are read best
@@ -49,14 +51,13 @@ def plan_channels(graph: Iterable[tuple[str, list[str]]], publishers: Mapping[st
     -------
     ChannelPlan
         ``advertise``: topics with a publisher and a single known type, not served yet (or
-        served with another type); ``withdraw``: served topics that lost their last publisher,
-        vanished, or changed type.
+        served with another type); ``withdraw``: served topics that left the graph or changed
+        type.
     """
     listed = {name: list(types) for name, types in graph}
     advertise, withdraw = {}, []
     for name, type_name in served.items():
-        types = listed.get(name)
-        if not types or publishers.get(name, 0) == 0 or types != [type_name]:
+        if listed.get(name) != [type_name]:
             withdraw.append(name)
     for name, types in sorted(listed.items()):
         if len(types) != 1 or publishers.get(name, 0) == 0:
