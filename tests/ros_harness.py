@@ -41,12 +41,16 @@ def isolate_environment(domain_id: int | None = None) -> int:
 
 
 class NodeProcess:
-    """One node as an OS process: ``python -m MODULE ARGS``, with logs captured to files."""
+    """One node as an OS process: ``python -m MODULE ARGS``, with logs captured to files.
+
+    ``command`` replaces ``python -m MODULE`` (an installed executable, e.g.
+    ``install/ballbot_sim/lib/ballbot_sim/sim_node``); ``env`` entries override the session's.
+    """
 
     _all: list["NodeProcess"] = []
 
     def __init__(self, module: str, args: list[str], log_dir: Path, name: str | None = None,
-                 env: dict[str, str] | None = None):
+                 env: dict[str, str] | None = None, command: list[str] | None = None):
         self.name = name or module.rsplit(".", 1)[-1]
         self.log_dir = Path(log_dir)
         self.log_dir.mkdir(parents=True, exist_ok=True)
@@ -60,7 +64,7 @@ class NodeProcess:
         self._out = open(self.stdout_path, "wb")
         self._err = open(self.stderr_path, "wb")
         self.popen = subprocess.Popen(
-            [sys.executable, "-m", module, *args], cwd=REPO, env=full_env,
+            [*(command or [sys.executable, "-m", module]), *args], cwd=REPO, env=full_env,
             stdout=self._out, stderr=self._err, start_new_session=True)
         NodeProcess._all.append(self)
 
@@ -144,7 +148,7 @@ def pids_of(module: str) -> list[int]:
 def assert_no_leftovers(marker: str = str(REPO)) -> None:
     """Fail if any process of this session's domain started with ``-m ballbot_...`` survives."""
     left = [f"{pid}: {' '.join(argv)}" for pid, argv in session_processes()
-            if "-m ballbot_" in " ".join(argv)]
+            if "-m ballbot_" in " ".join(argv) or "/lib/ballbot_" in " ".join(argv)]
     assert not left, "processes left behind:\n" + "\n".join(left)
 
 
