@@ -42,6 +42,10 @@ def run_parser(prog: str = "run") -> argparse.ArgumentParser:
     p.add_argument("--foxglove", type=int, nargs="?", const=8765, default=None, metavar="PORT",
                    help="also serve the run live to Foxglove on ws://127.0.0.1:PORT "
                    "(default 8765; see foxglove_bridge --help)")
+    p.add_argument("--start-timeout", type=float, default=60.0, metavar="S",
+                   help="give up when the graph is not running after S wall seconds, plus the "
+                        "time nodes spend compiling (default %(default)g); the error names the "
+                        "node and the subscription that is missing")
     p.add_argument("--quiet", action="store_true", help="no progress line and no summary table")
     return p
 
@@ -53,7 +57,8 @@ def run_main(argv: Sequence[str] | None = None, prog: str = "run") -> int:
         scenario_path=args.scenario, bag=args.bag, out=args.out, realtime=args.realtime,
         no_cbf=args.no_cbf, no_disturbance_compensation=args.no_disturbance_compensation,
         params=args.params, domain_id=args.domain_id, duration=args.duration,
-        discovery_range=args.discovery_range, quiet=args.quiet, foxglove=args.foxglove))
+        discovery_range=args.discovery_range, quiet=args.quiet, foxglove=args.foxglove,
+        start_timeout=args.start_timeout))
 
 
 def report_parser(prog: str = "report") -> argparse.ArgumentParser:

@@ -34,7 +34,10 @@ from ballbot_msgs_py import topics
 from ballbot_msgs_py.errors import BallbotError, ConfigError
 from ballbot_msgs_py.params import read_yaml_file
 from ballbot_msgs_py.orchestrator.domains import MAX_DOMAIN_ID, acquire_domain
-from ballbot_msgs_py.orchestrator.supervisor import Supervisor, describe_exit
+from ballbot_msgs_py.orchestrator.startup import (DEFAULT_START_TIMEOUT_S, StartupDeadline,
+                                                  missing_for_first_truth, wait_ready,
+                                                  wait_recorder)
+from ballbot_msgs_py.orchestrator.supervisor import Supervisor, death_message
 
 from ballbot_msgs_py.resources import package_roots
 
@@ -48,7 +51,6 @@ NMPC_DIAGNOSTICS_PERIOD = 0.02
 #: Velocity factor on the other robots as obstacles (obstacles_node tracked_velocity_scale).
 TRACKED_VELOCITY_SCALE = 0.5
 DISCOVERY_RANGES = ("LOCALHOST", "SUBNET", "SYSTEM_DEFAULT", "OFF")
-READY_TIMEOUT_S = 60.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -68,6 +70,7 @@ class RunOptions:
     progress: bool | None = None      # None: only on a TTY
     quiet: bool = False
     foxglove: int | None = None       # port of the Foxglove bridge, None: no bridge
+    start_timeout: float = DEFAULT_START_TIMEOUT_S   # wall s to the first ground truth + compiling
 
 
 def check_params_file(path: str) -> None:
@@ -229,6 +232,8 @@ def run(options: RunOptions) -> int:
         if options.domain_id is not None and not 0 <= options.domain_id <= MAX_DOMAIN_ID:
             raise ConfigError(f"--domain-id: must be in 0..{MAX_DOMAIN_ID}, "
                               f"got {options.domain_id}")
+        if not options.start_timeout > 0:
+            raise ConfigError(f"--start-timeout: must be > 0 s, got {options.start_timeout}")
         if options.discovery_range not in DISCOVERY_RANGES:
             raise ConfigError(f"--discovery-range: must be one of {', '.join(DISCOVERY_RANGES)}")
         if options.foxglove is not None and not 1 <= options.foxglove <= 65535:
@@ -302,12 +307,13 @@ def _run(scenario, scenario_path, duration, options, env, out_dir, log_dir, stop
     interrupted = False
     wall0 = time.monotonic()
     t_sim_start = None
+    deadline = StartupDeadline(options.start_timeout, sup, lambda line: _say(options, line))
     try:
         if options.bag:
             # below the nodes: a chunk write must not delay a command (real-time soak: 19
             # deadline misses in 600 s with the recorder at the nodes' priority)
             recorder = sup.start("recorder", recorder_argv(options.bag), nice=RECORDER_NICE)
-            failure = _wait_recorder(monitor, recorder, stop)
+            failure = wait_recorder(monitor, recorder, stop, deadline)
         if failure is None and options.foxglove is not None:
             # before the nodes, so a viewer can connect while they start; niced like the recorder
             bridge = sup.start("foxglove_bridge", bridge_argv(options.foxglove), nice=BRIDGE_NICE)
@@ -331,7 +337,7 @@ def _run(scenario, scenario_path, duration, options, env, out_dir, log_dir, stop
         # the chain answers.
         if failure is None:
             start_nodes(("obstacles_node", "nmpc_node", "eso_node"))
-            failure = _wait_ready(monitor, scenario, sup, stop)
+            failure = wait_ready(monitor, scenario, sup, stop, deadline)
         sim = None
         if failure is None and stop.signum is None:
             sim = sup.start("sim_node", node_argv("sim_node", "", options, scenario_path,
@@ -342,7 +348,7 @@ def _run(scenario, scenario_path, duration, options, env, out_dir, log_dir, stop
                           f"{duration:g} s of sim time, "
                           f"{'real time' if options.realtime else 'lockstep'}, ROS domain "
                           f"{options.domain_id}; logs in {log_dir}")
-            failure = _watch(monitor, sup, sim, stop, options, t_sim_start)
+            failure = _watch(monitor, sup, sim, stop, options, deadline)
         interrupted = stop.signum is not None and failure is None
         time.sleep(0.3)                     # let the last ground truth arrive
     finally:
@@ -391,51 +397,9 @@ def _isatty(stream) -> bool:
         return False
 
 
-def _death(child) -> str:
-    tail = child.log_tail(3)
-    text = f"node {child.name} died ({describe_exit(child.poll())})"
-    return text + (f"; last log lines:\n{tail}" if tail else "")
-
-
-def _wait_recorder(monitor, recorder, stop) -> str | None:
-    """Wait until the recorder subscribes to every topic of the run (see announce_topics)."""
-    wanted = monitor.announce_topics()
-    try:
-        deadline = time.monotonic() + READY_TIMEOUT_S
-        while time.monotonic() < deadline and stop.signum is None:
-            if recorder.poll() is not None:
-                return _death(recorder)
-            if monitor.scenario_recorded() and all(monitor.recorded(t) for t in wanted):
-                return None
-            time.sleep(0.05)
-        return None if stop.signum is not None else "the recorder did not subscribe in time"
-    finally:
-        monitor.drop_announcements()
-
-
-def _wait_ready(monitor, scenario, sup, stop) -> str | None:
-    """Wait until every controller subscribes to its plan and every ESO publishes its
-    estimate; a child's exit is a failure."""
-    deadline = time.monotonic() + READY_TIMEOUT_S
-    while time.monotonic() < deadline and stop.signum is None:
-        dead = sup.exited()
-        if dead:
-            return _death(dead[0])
-        if all(monitor.plan_subscribers(s.namespace, "nmpc_node")
-               and monitor.estimate_published(s.namespace) for s in scenario.robot_specs):
-            time.sleep(0.5)             # let the matches complete, then help volatile readers
-            monitor.republish_plans()
-            time.sleep(0.2)
-            return None
-        time.sleep(0.05)
-    if stop.signum is not None:
-        return None
-    return (f"the controllers and observers did not come up (plan subscribed, estimate "
-            f"published) within {READY_TIMEOUT_S:g} s")
-
-
-def _watch(monitor, sup, sim, stop, options, wall0) -> str | None:
-    """Until the simulator ends: progress line, failure detection."""
+def _watch(monitor, sup, sim, stop, options, deadline) -> str | None:
+    """Until the simulator ends: progress line, failure detection, the start-up deadline until
+    the first ground truth."""
     show = options.progress if options.progress is not None else _isatty(sys.stderr)
     last_print = 0.0
     while stop.signum is None:
@@ -445,7 +409,10 @@ def _watch(monitor, sup, sim, stop, options, wall0) -> str | None:
                 continue
             if child is sim and code == 0:
                 return None
-            return _death(child)
+            return death_message(child)
+        if monitor.first_truth_wall is None and deadline.expired():
+            return (f"{deadline.describe()}: "
+                    f"{missing_for_first_truth(monitor, monitor.scenario, bool(options.bag))}")
         now = time.monotonic()
         if show and now - last_print > 0.25:
             t_sim = monitor.sim_time()

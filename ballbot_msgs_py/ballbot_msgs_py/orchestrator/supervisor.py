@@ -39,6 +39,13 @@ def describe_exit(returncode: int | None) -> str:
     return f"exit code {returncode}"
 
 
+def death_message(child: "Child") -> str:
+    """``node NAME died (exit code N); last log lines: ...`` for a child that has exited."""
+    tail = child.log_tail(3)
+    text = f"node {child.name} died ({describe_exit(child.poll())})"
+    return text + (f"; last log lines:\n{tail}" if tail else "")
+
+
 @dataclasses.dataclass
 class Child:
     """One supervised process.
