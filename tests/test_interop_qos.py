@@ -184,3 +184,40 @@ def test_example_planner_uses_only_default_qos():
         qos_arg = call.args[-1]
         assert isinstance(qos_arg, ast.Constant) and qos_arg.value == 10, ast.dump(call)
     assert "QoSProfile" not in (REPO / "examples" / "external_planner.py").read_text()
+
+
+def test_orchestrator_plan_reaches_late_and_restarted_volatile_subscribers(ros_node):
+    """The controller's plan subscription is volatile (it must accept volatile planners), so a
+    latched plan's history never reaches it: the orchestrator's monitor re-sends the plan on
+    every new match. Checked with the monitor spun by the EventsExecutor (as in a run) and a
+    subscriber created late, twice (a restarted controller)."""
+    import threading
+
+    from ballbot_msgs_py.node_runtime import make_executor
+    from ballbot_msgs_py.orchestrator.run_monitor import RunMonitor
+    from ballbot_msgs_py.qos import RELIABLE_INPUT
+    from ballbot_msgs_py.scenario import load_scenario
+    node, executor = ros_node
+    path = CONFIG / "scenarios" / "paper_static.yaml"
+    monitor = RunMonitor(load_scenario(path), path.read_text())
+    monitor_executor = make_executor()
+    monitor_executor.add_node(monitor)
+    stop = threading.Event()
+    spinner = threading.Thread(target=lambda: [monitor_executor.spin_once(timeout_sec=0.05)
+                                               for _ in iter(stop.is_set, True)], daemon=True)
+    spinner.start()
+    try:
+        expected = len(monitor._plans[0][1].poses)
+        spin_until(executor, lambda: False, 1.0)          # the plan was published long ago
+        for attempt in range(2):
+            got: list[Path] = []
+            sub = node.create_subscription(Path, "/ballbot/plan", got.append, RELIABLE_INPUT)
+            assert spin_until(executor, lambda: bool(got), 10.0), f"attempt {attempt}"
+            assert len(got[0].poses) == expected
+            node.destroy_subscription(sub)
+            spin_until(executor, lambda: False, 0.5)
+    finally:
+        stop.set()
+        spinner.join(2.0)
+        monitor_executor.shutdown()
+        monitor.destroy_node()

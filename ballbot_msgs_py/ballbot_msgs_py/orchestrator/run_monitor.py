@@ -4,7 +4,10 @@ It publishes
 
 * ``ballbot/plan`` (nav_msgs/Path, transient local) per robot: the scenario's reference sampled
   with :meth:`ballbot_msgs_py.scenario.WaypointReference.positions`; pose stamps = the sim times
-  at which to be there. This is exactly what an external planner sends.
+  at which to be there. This is exactly what an external planner sends. The controller
+  subscribes volatile (it accepts volatile planners too, docs/QOS.md), so it gets no latched
+  history: the plan is published again whenever a new subscription matches, whatever the start
+  order (a restarted controller included); the controller ignores a repeat of its active plan.
 * ``ballbot/scenario`` (std_msgs/String, transient local): the scenario file's text, so that a
   bag of the run is self-contained for ``orchestrate.py report``.
 
@@ -29,6 +32,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 from ballbot_msgs_py import topics
+from ballbot_msgs_py.qos import subscribe
 from ballbot_msgs_py.stamps import seconds_to_ns, set_stamp, to_ns
 
 SCENARIO_TOPIC = "/ballbot/scenario"
@@ -139,16 +143,16 @@ class RunMonitor(Node):
             self.estimate[ns] = _Track()
             if spec.reference is not None:
                 topic = robot_topic(ns, topics.PLAN)
-                pub = self.create_publisher(Path, topic, LATCHED)
                 plan = make_path(*plan_samples(spec.reference))
+                pub = self.create_publisher(Path, topic, LATCHED)
                 pub.publish(plan)
                 self._plans.append((pub, plan))
                 self.plan_topics[ns] = topic
-            self.create_subscription(JointState, robot_topic(ns, topics.GROUND_TRUTH_STATE),
-                                     self._adder(self.truth[ns], truth=True), STREAM)
-            self.create_subscription(JointState, robot_topic(ns, topics.ESTIMATE),
-                                     self._adder(self.estimate[ns]), STREAM)
-        self.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diagnostics, STREAM)
+            subscribe(self, JointState, robot_topic(ns, topics.GROUND_TRUTH_STATE),
+                      self._adder(self.truth[ns], truth=True), STREAM)
+            subscribe(self, JointState, robot_topic(ns, topics.ESTIMATE),
+                      self._adder(self.estimate[ns]), STREAM)
+        subscribe(self, DiagnosticArray, topics.DIAGNOSTICS, self._on_diagnostics, STREAM)
         # A subscriber with the default (volatile) QoS gets no history from this transient-local
         # publisher: each plan goes out again whenever a new subscriber has matched, in any order.
         self._plan_matches = [0] * len(self._plans)
