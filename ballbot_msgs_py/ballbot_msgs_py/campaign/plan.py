@@ -20,8 +20,9 @@ from ballbot_msgs_py.campaign.runner import RunTask
 from ballbot_msgs_py.campaign.spec import SCENARIO_KEYS, CampaignSpec, params_document
 from ballbot_msgs_py.params import load_parameter_files
 
-#: Wall timeout of a run when the spec gives none: start-up plus a slow (loaded) simulation.
-TIMEOUT_BASE_S, TIMEOUT_PER_SIM_S = 60.0, 20.0
+#: Wall timeout of a run when the spec gives none: start-up plus a slow simulation (on 2 cores
+#: at load 26, 10.9 s of sim took 240 s of wall time: a timeout must mean a hung run).
+TIMEOUT_BASE_S, TIMEOUT_PER_SIM_S = 120.0, 60.0
 
 
 def controller_model(model_file: str | Path) -> dict[str, Any]:

@@ -11,7 +11,7 @@ Format (every key but ``classes`` optional; defaults in brackets)::
     max_obstacle_speed: 0.8          # m/s [0.8], and at most 0.8
     reach_tolerance_m: 0.15          # m [0.15], "reached": final error at most this
     tilt_limit_deg: 20.0             # deg [20], "upright": max tilt at most this
-    run_timeout_s: 300               # wall s per run [60 + 20 x sim duration]
+    run_timeout_s: 900               # wall s per run [120 + 60 x sim duration]
     classes:                         # one entry per scenario class
       - name: crossing               # a name of your choice (a column of the results)
         type: crossing               # [name] the generator: see CLASS_TYPES
