@@ -25,6 +25,7 @@ import dataclasses
 import json
 import os
 import shlex
+import shutil
 import signal
 import socket
 import subprocess
@@ -212,6 +213,8 @@ def execute(task: RunTask) -> dict:
         if _stopped(task.token):
             stopped = True
             break
+        # a bag of an interrupted attempt: `ballbot run` refuses a non-empty --bag directory
+        shutil.rmtree(run_dir / "bag", ignore_errors=True)
         with open(log, "wb") as out:
             proc = subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT, env=run_env(task),
                                     stdin=subprocess.DEVNULL, start_new_session=True,
@@ -242,7 +245,6 @@ def execute(task: RunTask) -> dict:
     wall = time.monotonic() - wall0
     row = row_from_summary(task, status, reason, summary, wall)
     if task.bags == "failed" and row["success"] and (run_dir / "bag").exists():
-        import shutil
         shutil.rmtree(run_dir / "bag", ignore_errors=True)
     return {"row": row, "summary": summary, "host": socket.gethostname(),
             "domain": (summary or {}).get("ros_domain_id"),
