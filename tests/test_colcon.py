@@ -76,6 +76,23 @@ def test_installed_ballbot_command_has_every_subcommand(colcon_workspace, comman
     assert out.returncode == 0 and "usage:" in out.stdout, out.stderr
 
 
+def test_installed_ballbot_runs_a_scenario_from_the_install_space(colcon_workspace, tmp_path):
+    """``ballbot run`` of the install, in the environment of ``install/setup.bash`` (the source
+    checkout is not on PYTHONPATH; test_colcon_build_installs_the_ament_layout checks that the
+    imports come from the install space there), runs a scenario to completion."""
+    import json
+
+    exe = colcon_workspace.executable("ballbot_msgs_py", "ballbot")
+    scenario = (colcon_workspace.install / "ballbot_msgs_py" / "share" / "ballbot_msgs_py"
+                / "config" / "scenarios" / "paper_static.yaml")
+    out = subprocess.run([str(exe), "run", str(scenario), "--duration", "2", "--out",
+                          str(tmp_path), "--quiet"], env=colcon_workspace.env(), cwd=tmp_path,
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-3000:]
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["status"] == "completed", summary
+
+
 def _planner_path():
     """nav_msgs/Path built by hand, as any planner would (no ballbot code)."""
     from geometry_msgs.msg import PoseStamped
