@@ -15,9 +15,14 @@ Why it is fast
   over the horizon and compiled with :func:`ballbot_msgs_py.codegen_cache.compiled` (cached ``.so``).
 * The cost is quadratic, so its Hessian is constant and exact; the QP Jacobian has a fixed
   sparsity, filled in numpy through a precomputed permutation; the QP is solved by a CasADi
-  conic plugin (``qp_solver``: ``piqp``, ``osqp`` or ``qpoases`` on this dense layout; the
-  default ``hpipm`` uses the stage-wise layout of :mod:`~ballbot_control.nmpc.rti_staged`),
-  warm-started with the previous multipliers.
+  conic plugin warm-started with the previous multipliers.
+
+Two objects make the QP, and :class:`RtiSolver` only drives them: a *layout*
+(:class:`QpLayout`: where each variable and row stands; :class:`DenseLayout` here, the
+stage-wise :class:`~ballbot_control.nmpc.rti_staged.StageWiseLayout` for hpipm) and a *backend*
+(:class:`~ballbot_control.nmpc.qp_backend.QpBackend`: the plugin, its options and its backup).
+``qp_solver: hpipm`` (the default) takes the stage-wise layout; ``piqp``, ``osqp``, ``qpoases``
+take the dense one (:func:`ballbot_control.nmpc.solvers.make_solver` chooses).
 """
 
 from __future__ import annotations
@@ -26,6 +31,7 @@ import casadi
 import numpy as np
 
 from ballbot_control.nmpc import cbf
+from ballbot_control.nmpc.qp_backend import QpBackend
 from ballbot_msgs_py.codegen_cache import compiled
 from ballbot_sim.dynamics import N_Q, N_U, N_X
 
@@ -84,50 +90,51 @@ def stage_sensitivity(model, dt: float, n_slots: int, gamma: float) -> casadi.Fu
                            [x_next, a_d, b_d, c, cx, cu])
 
 
-class RtiSolver:
-    """Gauss-Newton SQP with a fixed iteration count per step (real-time iterations)."""
+class QpLayout:
+    """Where each QP variable and row stands: the part of the QP that the layouts differ in.
 
-    name = "sqp_rti"
+    Built once per problem. A layout provides the constraint Jacobian's sparsity
+    (``a_sparsity``, ``n_g`` rows, ``n_w`` columns) and its nonzeros as a CasADi expression of
+    the stage sensitivities (:meth:`jacobian_values`, compiled into the stage function), the
+    constant Hessian (``hessian``), the QP data at an iterate (:meth:`qp_data`), the map of a
+    QP step back to the problem's order (:meth:`to_problem_order`), and ``structure``: the
+    per-stage sizes a structure-exploiting backend needs (None when there are none). The
+    backend (:class:`~ballbot_control.nmpc.qp_backend.QpBackend`) solves whatever a layout
+    poses; :class:`RtiSolver` drives both.
+    """
 
-    def __init__(self, problem, cfg):
+    name = "layout"
+    structure: dict | None = None
+
+    def __init__(self, problem):
         pr = self.problem = problem
-        n, m = pr.n, pr.m
-        self.n, self.m = n, m
-        stage = stage_sensitivity(pr.model, pr.dt, m, pr.gamma)
-        mapped = stage.map(n)
-        name = f"nmpc_rti_{n}x{int(round(pr.dt * 1e6))}us_{m}obs"
-        xm = casadi.MX.sym("X", N_X, n)
-        um = casadi.MX.sym("U", N_U, n)
-        dm = casadi.MX.sym("d", N_Q)
-        sm = casadi.MX.sym("slots", cbf.SLOT_SIZE * m)
-        taus = casadi.DM(np.arange(n) * pr.dt).T
-        x_next, a_d, b_d, c, cx, cu = mapped(xm, um, casadi.repmat(dm, 1, n),
-                                             casadi.repmat(sm, 1, n), taus)
+        self.n, self.m = pr.n, pr.m
         self._build_pattern()
-        a_qp = casadi.MX(self.a_sparsity, self._values(a_d, b_d, cx, cu, casadi))
-        fn = casadi.Function(name, [xm, um, dm, sm], [x_next, c, a_qp])
-        self.stages = compiled(fn, enabled=cfg.compile)
+        self.n_g, self.n_w = self.a_sparsity.size1(), pr.nw
         grad = casadi.gradient(pr.f_sym, pr.w_sym)
         self.grad = casadi.Function("nmpc_cost_grad", [pr.w_sym, pr.p_sym], [grad]).expand()
-        self.h = self._hessian()
-        qp_opts = {"error_on_fail": False}
-        if cfg.qp_solver == "osqp":
-            qp_opts["osqp"] = {"verbose": False, "eps_abs": 1e-6, "eps_rel": 1e-6,
-                               "max_iter": 4000, "polish": True}
-            qp_opts["warm_start_primal"] = True
-            qp_opts["warm_start_dual"] = True
-        elif cfg.qp_solver == "qpoases":
-            qp_opts.update({"printLevel": "none", "sparse": True})
-        elif cfg.qp_solver == "piqp":
-            qp_opts["piqp"] = {"verbose": False, "max_iter": 100}
-        qp_opts.update(self._qp_options(cfg))
-        self.qp = casadi.conic("nmpc_qp", cfg.qp_solver,
-                               {"h": self.h.sparsity(), "a": self.a_sparsity}, qp_opts)
-        self.iterations = cfg.sqp_iterations
-        self.initial_iterations = cfg.initial_sqp_iterations
-        self.n_g = self.a_sparsity.size1()
-        self.lam_a = np.zeros(self.n_g)
-        self.lam_x = np.zeros(pr.nw)
+        self.hessian = self._hessian()
+
+    def jacobian_values(self, a_d, b_d, cx, cu):
+        """Nonzeros of the QP's constraint Jacobian (CSC order of ``a_sparsity``), symbolic."""
+        return self._values(a_d, b_d, cx, cu, casadi)
+
+    def qp_data(self, w, p, x0, xs, x_next, c):
+        """``(g, lba, uba, lbx, ubx)`` of the QP in ``dw`` at the iterate ``w``, in the QP's order."""
+        return self._qp_data(w, p, x0, xs, x_next, c)
+
+    def to_problem_order(self, dw_qp: np.ndarray) -> np.ndarray:
+        """A QP step in the problem's variable order."""
+        return self._to_problem_order(dw_qp)
+
+
+class DenseLayout(QpLayout):
+    """The problem's own order: variables ``[X, U, S, T]``, rows ``[x_0, dynamics, CBF, tilt]``.
+
+    Any conic plugin solves it (piqp, osqp, qpoases, ...); none sees a stage structure.
+    """
+
+    name = "dense"
 
     def _qp_data(self, w, p, x0, xs, x_next, c):
         """Gradient and bounds of the QP in ``dw`` at the iterate ``w``, in the QP's order."""
@@ -139,11 +146,6 @@ class RtiSolver:
         g = np.concatenate(g)
         return self.grad(w, p), pr.lbg - g, pr.ubg - g, pr.lbw - w, pr.ubw - w
 
-    def _solve_qp(self, args: dict):
-        """One QP; returns (solution, stats)."""
-        sol = self.qp(**args)
-        return sol, self.qp.stats()
-
     def _to_problem_order(self, dw_qp: np.ndarray) -> np.ndarray:
         """The QP's step in the problem's variable order (the same order here)."""
         return dw_qp
@@ -151,10 +153,6 @@ class RtiSolver:
     def _hessian(self) -> casadi.DM:
         """The QP's constant Hessian (the cost is quadratic), in the QP's variable order."""
         return casadi.DM(self.problem.hessian)
-
-    def _qp_options(self, cfg) -> dict:
-        """Extra options of the conic plugin (the stage-wise subclass adds its structure)."""
-        return {}
 
     def _build_pattern(self) -> None:
         """Row/column pattern of the constraint Jacobian, in the order :meth:`_values` fills."""
@@ -217,6 +215,53 @@ class RtiSolver:
         vals = casadi.vertcat(*parts)
         return vals[self.perm.tolist()]
 
+
+class RtiSolver:
+    """Gauss-Newton SQP with a fixed iteration count per step (real-time iterations).
+
+    Parameters
+    ----------
+    problem : OcpProblem
+        The multiple-shooting problem (:mod:`ballbot_control.nmpc.solvers`).
+    cfg : NmpcConfig
+        ``qp_solver`` (the backend's plugin), ``compile``, ``sqp_iterations``,
+        ``initial_sqp_iterations``.
+    layout : QpLayout, optional
+        How the QP is laid out; default :class:`DenseLayout`.
+    """
+
+    name = "sqp_rti"
+
+    def __init__(self, problem, cfg, layout: QpLayout | None = None):
+        pr = self.problem = problem
+        n, m = pr.n, pr.m
+        self.n, self.m = n, m
+        self.layout = layout if layout is not None else DenseLayout(problem)
+        stage = stage_sensitivity(pr.model, pr.dt, m, pr.gamma)
+        mapped = stage.map(n)
+        name = f"nmpc_rti_{n}x{int(round(pr.dt * 1e6))}us_{m}obs"
+        xm = casadi.MX.sym("X", N_X, n)
+        um = casadi.MX.sym("U", N_U, n)
+        dm = casadi.MX.sym("d", N_Q)
+        sm = casadi.MX.sym("slots", cbf.SLOT_SIZE * m)
+        taus = casadi.DM(np.arange(n) * pr.dt).T
+        x_next, a_d, b_d, c, cx, cu = mapped(xm, um, casadi.repmat(dm, 1, n),
+                                             casadi.repmat(sm, 1, n), taus)
+        a_qp = casadi.MX(self.layout.a_sparsity, self.layout.jacobian_values(a_d, b_d, cx, cu))
+        fn = casadi.Function(name, [xm, um, dm, sm], [x_next, c, a_qp])
+        self.stages = compiled(fn, enabled=cfg.compile)
+        self.h = self.layout.hessian
+        self.backend = QpBackend(cfg.qp_solver, self.layout)
+        self.iterations = cfg.sqp_iterations
+        self.initial_iterations = cfg.initial_sqp_iterations
+        self.lam_a = np.zeros(self.layout.n_g)
+        self.lam_x = np.zeros(pr.nw)
+
+    @property
+    def backup_solves(self) -> int:
+        """QPs the backend's backup solved (0 without a backup)."""
+        return self.backend.backup_solves
+
     def solve(self, w0, p, first: bool):
         pr, n, m = self.problem, self.n, self.m
         w = np.array(w0, dtype=float)
@@ -230,11 +275,11 @@ class RtiSolver:
             xs = w[pr.ix]                       # (N+1, 10)
             us = w[pr.iu]                       # (N, 3)
             x_next, c, a = self.stages(xs[:n].T, us.T, d, slots)
-            grad, lba, uba, lbx, ubx = self._qp_data(w, p, x0, xs, np.asarray(x_next), c)
-            sol, stats = self._solve_qp(dict(
+            grad, lba, uba, lbx, ubx = self.layout.qp_data(w, p, x0, xs, np.asarray(x_next), c)
+            sol, stats = self.backend.solve(dict(
                 h=self.h, g=grad, a=a, lba=lba, uba=uba, lbx=lbx, ubx=ubx,
                 x0=np.zeros(pr.nw), lam_a0=self.lam_a, lam_x0=self.lam_x))
-            dw = self._to_problem_order(np.asarray(sol["x"]).ravel())
+            dw = self.layout.to_problem_order(np.asarray(sol["x"]).ravel())
             done += 1
             if not stats.get("success", False) or not np.all(np.isfinite(dw)):
                 ok, status = False, f"qp failed: {stats.get('return_status', 'unknown')}"

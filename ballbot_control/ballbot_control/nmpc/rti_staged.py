@@ -1,7 +1,8 @@
-"""Real-time iterations with a stage-wise QP, for the structure-exploiting QP solver hpipm.
+"""The stage-wise QP layout, for the structure-exploiting QP solver hpipm.
 
-Pure (numpy + CasADi). Same problem, same Gauss-Newton step as :class:`RtiSolver`; only the QP is
-laid out the way CasADi's ``hpipm`` (and ``fatrop``) conic interfaces require (their docs):
+Pure (numpy + CasADi). Same problem, same Gauss-Newton step (:class:`~ballbot_control.nmpc.rti.RtiSolver`
+drives either layout); only the QP is laid out the way CasADi's ``hpipm`` (and ``fatrop``)
+conic interfaces require (their docs):
 
 * variables ``[x_0, v_0, x_1, v_1, ..., x_N]`` with ``v_k = (u_k, s_k, t_k)``: torques, CBF
   slacks and the tilt slack of stage k;
@@ -25,24 +26,16 @@ from __future__ import annotations
 import casadi
 import numpy as np
 
-from ballbot_control.nmpc.rti import N_U, N_X, RtiSolver
+from ballbot_control.nmpc.rti import N_U, N_X, QpLayout
 
 #: the (angle index, slack sign) of the four tilt rows per stage, as in OcpProblem.tilt_rows
 TILT_ROWS = ((2, -1.0), (2, 1.0), (3, -1.0), (3, 1.0))
 
 
-class StagedRtiSolver(RtiSolver):
-    """:class:`RtiSolver` whose QP is posed stage by stage (``qp_solver: hpipm``)."""
+class StageWiseLayout(QpLayout):
+    """The QP posed stage by stage (``qp_solver: hpipm``); ``structure`` holds the stage sizes."""
 
-    name = "sqp_rti"
-
-    def __init__(self, problem, cfg):
-        super().__init__(problem, cfg)
-        # the same stage-wise QP through piqp, for a QP that hpipm does not solve (counted)
-        self.backup_qp = casadi.conic(
-            "nmpc_qp_backup", "piqp", {"h": self.h.sparsity(), "a": self.a_sparsity},
-            {"error_on_fail": False, "piqp": {"verbose": False, "max_iter": 100}})
-        self.backup_solves = 0
+    name = "stage_wise"
 
     def _build_pattern(self) -> None:
         pr, n, m = self.problem, self.n, self.m
@@ -116,20 +109,6 @@ class StagedRtiSolver(RtiSolver):
         hess = np.asarray(casadi.DM(self.problem.hessian).full())
         return casadi.sparsify(casadi.DM(hess[np.ix_(self.var_order, self.var_order)]))
 
-    def _qp_options(self, cfg) -> dict:
-        if cfg.qp_solver != "hpipm":
-            return {}          # any other plugin solves the same QP without the structure
-        opts = dict(self.structure)
-        if cfg.qp_solver == "hpipm":
-            # one-sided rows and slacks are unbounded on the other side; CasADi's default
-            # stand-in for infinity (1e8) left hpipm at its iteration limit, 1e4 (far above any
-            # tilt [rad], torque [N m] or slack here) converges in ~7 iterations
-            opts["inf"] = 1e4
-            # step medians on paper_moving: speed_abs 2.49, speed 2.55, balance 2.79 ms, with
-            # the same clearance, tilt and final error to 4 digits
-            opts["hpipm"] = {"iter_max": 100, "mode": "speed"}
-        return opts
-
     def _qp_data(self, w, p, x0, xs, x_next, c):
         pr, n, m = self.problem, self.n, self.m
         gap = xs[1:] - x_next.T                                    # (N, 10): x_{k+1} - F_k
@@ -150,16 +129,6 @@ class StagedRtiSolver(RtiSolver):
         lbx[:N_X] = ubx[:N_X] = x0 - xs[0]                         # x_0 is fixed
         grad = np.asarray(self.grad(w, p)).ravel()[vo]
         return grad, lba, uba, lbx, ubx
-
-    def _solve_qp(self, args: dict):
-        sol = self.qp(**args)
-        stats = self.qp.stats()
-        if not stats.get("success", False) or not np.all(np.isfinite(np.asarray(sol["x"]))):
-            self.backup_solves += 1
-            args = dict(args, lam_a0=np.zeros(self.n_g), lam_x0=np.zeros(self.problem.nw))
-            sol = self.backup_qp(**args)
-            stats = self.backup_qp.stats()
-        return sol, stats
 
     def _to_problem_order(self, dw_qp: np.ndarray) -> np.ndarray:
         return dw_qp[self.var_pos]

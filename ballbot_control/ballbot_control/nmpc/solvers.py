@@ -223,21 +223,22 @@ class IpoptSolver:
 
 
 def _rti(problem, cfg):
-    if cfg.qp_solver in STAGED_QP_SOLVERS:
+    """The RTI solver: the layout the QP plugin needs, and that plugin as its backend."""
+    from ballbot_control.nmpc.qp_backend import STAGE_WISE_PLUGINS
+    from ballbot_control.nmpc.rti import DenseLayout, RtiSolver
+    from ballbot_control.nmpc.rti_staged import StageWiseLayout
+
+    if cfg.qp_solver in STAGE_WISE_PLUGINS:
         if problem.m == 0:
             # without CBF rows hpipm stalled at its iteration limit on every QP (measured,
             # even at upright rest), so the no-CBF ablation solves its QP with piqp
             cfg = dataclasses.replace(cfg, qp_solver="piqp")
         else:
-            from ballbot_control.nmpc.rti_staged import StagedRtiSolver
-            return StagedRtiSolver(problem, cfg)
-    from ballbot_control.nmpc.rti import RtiSolver
-    return RtiSolver(problem, cfg)
+            return RtiSolver(problem, cfg, StageWiseLayout(problem))
+    return RtiSolver(problem, cfg, DenseLayout(problem))
 
 
 SOLVERS = {"ipopt": IpoptSolver, "sqp_rti": _rti}
-#: QP solvers that need the stage-wise layout of :mod:`ballbot_control.nmpc.rti_staged`
-STAGED_QP_SOLVERS = ("hpipm",)
 
 
 def make_solver(problem: OcpProblem, cfg):

@@ -1,0 +1,89 @@
+"""The QP backend of the real-time iterations: one CasADi conic plugin, configured for a layout.
+
+Pure (CasADi). :class:`QpBackend` owns the solver objects; the QP's *layout* (variable and row
+order, sparsity, Hessian, structure) is the other half (:mod:`~ballbot_control.nmpc.rti` for
+the dense layout, :mod:`~ballbot_control.nmpc.rti_staged` for the stage-wise one). Any plugin
+solves any layout; ``hpipm`` needs the stage-wise one, because it reads the stage structure
+from its options.
+
+Plugin settings, and why:
+
+* ``hpipm``: the structure (``N``, ``nx``, ``nu``, ``ng`` per stage) from the layout; CasADi's
+  stand-in for infinity lowered from 1e8 to 1e4 (far above any tilt [rad], torque [N m] or
+  slack here): with 1e8 the one-sided rows left hpipm at its iteration limit, with 1e4 it
+  converges in about 7 iterations; ``mode: speed`` (step medians on ``paper_moving``:
+  speed_abs 2.49, speed 2.55, balance 2.79 ms, with the same clearance, tilt and final error
+  to 4 digits). A QP that hpipm fails is solved again by piqp on the same layout from zero
+  multipliers, and counted (:attr:`QpBackend.backup_solves`, in the node's diagnostics).
+* ``piqp``: quiet, at most 100 iterations. ``osqp``: tight tolerances, polishing, warm
+  starts. ``qpoases``: sparse, quiet. Any other plugin: CasADi's defaults.
+"""
+
+from __future__ import annotations
+
+import casadi
+import numpy as np
+
+#: Plugins that need the stage-wise layout (they read its stage structure).
+STAGE_WISE_PLUGINS = ("hpipm",)
+#: The plugin that answers a QP a stage-wise plugin fails.
+BACKUP_PLUGIN = "piqp"
+
+
+def plugin_options(plugin: str, structure: dict | None) -> dict:
+    """Options of CasADi conic ``plugin`` for a layout with ``structure`` (None: unstructured)."""
+    opts: dict = {"error_on_fail": False}
+    if plugin == "osqp":
+        opts["osqp"] = {"verbose": False, "eps_abs": 1e-6, "eps_rel": 1e-6,
+                        "max_iter": 4000, "polish": True}
+        opts["warm_start_primal"] = True
+        opts["warm_start_dual"] = True
+    elif plugin == "qpoases":
+        opts.update({"printLevel": "none", "sparse": True})
+    elif plugin == "piqp":
+        opts["piqp"] = {"verbose": False, "max_iter": 100}
+    elif plugin == "hpipm":
+        if structure is None:
+            raise ValueError("hpipm needs the stage-wise QP layout")
+        opts.update(structure)
+        opts["inf"] = 1e4
+        opts["hpipm"] = {"iter_max": 100, "mode": "speed"}
+    return opts
+
+
+class QpBackend:
+    """A conic plugin (and, for a stage-wise plugin, its piqp backup) for one QP layout.
+
+    Parameters
+    ----------
+    plugin : str
+        CasADi conic plugin name (``hpipm``, ``piqp``, ``osqp``, ``qpoases``, ...).
+    layout
+        The QP layout: ``hessian`` (casadi.DM), ``a_sparsity`` (casadi.Sparsity), ``n_g``,
+        ``n_w`` and ``structure`` (dict of the stage structure, or None).
+    """
+
+    def __init__(self, plugin: str, layout):
+        self.plugin = plugin
+        self.n_g, self.n_w = layout.n_g, layout.n_w
+        pattern = {"h": layout.hessian.sparsity(), "a": layout.a_sparsity}
+        structure = layout.structure if plugin in STAGE_WISE_PLUGINS else None
+        self.qp = casadi.conic("nmpc_qp", plugin, pattern, plugin_options(plugin, structure))
+        self.backup_qp = None
+        if plugin in STAGE_WISE_PLUGINS:
+            self.backup_qp = casadi.conic("nmpc_qp_backup", BACKUP_PLUGIN, pattern,
+                                          plugin_options(BACKUP_PLUGIN, None))
+        #: QPs the backup solved because the plugin failed
+        self.backup_solves = 0
+
+    def solve(self, args: dict):
+        """One QP (``h, g, a, lba, uba, lbx, ubx, x0, lam_a0, lam_x0``); returns (solution, stats)."""
+        sol = self.qp(**args)
+        stats = self.qp.stats()
+        if self.backup_qp is not None and (
+                not stats.get("success", False) or not np.all(np.isfinite(np.asarray(sol["x"])))):
+            self.backup_solves += 1
+            args = dict(args, lam_a0=np.zeros(self.n_g), lam_x0=np.zeros(self.n_w))
+            sol = self.backup_qp(**args)
+            stats = self.backup_qp.stats()
+        return sol, stats
