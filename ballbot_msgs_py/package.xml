@@ -8,6 +8,7 @@
   <license>Apache-2.0</license>
 
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>std_msgs</exec_depend>
@@ -25,7 +26,8 @@
   <!-- pip dependencies (no rosdep key; requirements.txt pins them, README 'Dependencies'):
        casadi (codegen_cache), mcap and mcap-ros2-support (bag writing and reading; mcap pulls in
        lz4 and zstandard for compressed chunks); dask and distributed (optional, only for
-       a Dask scheduler for ballbot campaign) -->
+       a Dask scheduler for ballbot campaign); foxglove-sdk (the Foxglove bridge of
+       ballbot run) -->
 
   <test_depend>python3-pytest</test_depend>
 

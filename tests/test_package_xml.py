@@ -30,6 +30,7 @@ ROSDEP_KEYS = {
 PIP_ONLY = {
     "dask": "dask",
     "distributed": "distributed",
+    "foxglove": "foxglove-sdk",
     "casadi": "casadi",
     "mcap": "mcap",
     "mcap_ros2": "mcap-ros2-support",
