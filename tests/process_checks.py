@@ -46,18 +46,9 @@ def marked_processes(marker: str) -> dict[int, str]:
 
 def children_of(pid: int) -> list[int]:
     """Pids whose parent is ``pid`` (live ones)."""
-    kids = []
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            stat = (entry / "stat").read_text()
-        except OSError:
-            continue
-        fields = stat.rsplit(")", 1)[1].split()
-        if int(fields[1]) == pid and fields[0] != "Z":
-            kids.append(int(entry.name))
-    return kids
+    from ballbot_msgs_py.orchestrator.startup import process_table
+
+    return [child for child, (parent, _) in process_table().items() if parent == pid]
 
 
 def pids_alive(pids) -> list[int]:
@@ -74,6 +65,16 @@ def wait_for(predicate, timeout: float, interval: float = 0.05):
     return predicate()
 
 
+def wait_sim_started(proc: subprocess.Popen, log: Path, timeout: float = 120.0) -> None:
+    """Wait until the run's simulator logs t = 0; fail with the run's stderr if the run ends."""
+    started = wait_for(lambda: proc.poll() is not None
+                       or (log.exists() and "starting at t = 0" in log.read_text()), timeout)
+    if proc.poll() is not None or not started:
+        proc.kill()
+        _, err = proc.communicate()
+        raise AssertionError(f"the simulator never started (run exit {proc.returncode}):\n{err}")
+
+
 def start_run(args: list[str], env: dict[str, str] | None = None) -> tuple[subprocess.Popen, str]:
     """``orchestrate.py run ARGS`` in its own session, marked; return (process, marker)."""
     marker = uuid.uuid4().hex
@@ -85,8 +86,8 @@ def start_run(args: list[str], env: dict[str, str] | None = None) -> tuple[subpr
     return proc, marker
 
 
-def kill_marked(marker: str) -> None:
-    """Clean-up after a failed test: SIGKILL whatever carries the marker."""
+def kill_marked(marker: str, proc: subprocess.Popen | None = None) -> None:
+    """Clean-up after a failed test: SIGKILL whatever carries the marker, and reap ``proc``."""
     import signal
 
     for pid in marked_processes(marker):
@@ -94,3 +95,6 @@ def kill_marked(marker: str) -> None:
             os.kill(pid, signal.SIGKILL)
         except ProcessLookupError:
             pass
+    if proc is not None and proc.poll() is None:
+        proc.kill()
+        proc.wait()

@@ -15,7 +15,7 @@ from ballbot_msgs_py.bag.reader import BagReader
 from ballbot_msgs_py.bag.reindex import reindex
 from tests.bag_checks import check_bag_independently, mcap_file_of
 from tests.process_checks import (ORCH, REPO, kill_marked, marked_processes, start_run,
-                                  wait_for)
+                                  wait_for, wait_sim_started)
 from tests.test_bag_format import write_bag
 
 
@@ -37,7 +37,8 @@ def test_reindex_of_a_cut_recording_keeps_every_complete_chunk(tmp_path):
     result = reindex(bag)
     assert result.rewritten == [mcap] and result.messages == before.message_count
     assert not list(bag.glob("*.tmp"))
-    counts = check_bag_independently(bag)                  # metadata == summary == both readers
+    # write_bag payloads come from serialize_message: rosbags with its 8-byte slack
+    counts = check_bag_independently(bag, strict=False)    # metadata == summary == both readers
     assert sum(counts.values()) == before.message_count and counts["/empty"] == 0
     after = BagReader(bag)
     assert not after.info.needs_reindex and not after.info.problems
@@ -71,7 +72,7 @@ def test_sigkilled_recorder_then_reindex_gives_a_bag_every_reader_reads(tmp_path
                               str(tmp_path / "out"), "--duration", "20", "--quiet"])
     try:
         log = tmp_path / "out" / "logs" / "sim_node.log"
-        assert wait_for(lambda: log.exists() and "starting at t = 0" in log.read_text(), 120)
+        wait_sim_started(proc, log)
         time.sleep(2.0)
         recorder = [pid for pid, cmd in marked_processes(marker).items()
                     if " record -o " in cmd]
@@ -80,10 +81,7 @@ def test_sigkilled_recorder_then_reindex_gives_a_bag_every_reader_reads(tmp_path
         killed_at = time.time_ns()
         _, err = proc.communicate(timeout=60)
     finally:
-        kill_marked(marker)
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
+        kill_marked(marker, proc)
     assert proc.returncode == 1 and "node recorder died (killed by SIGKILL" in err, err
     assert not (bag / "metadata.yaml").exists()
     info = BagReader(bag).info

@@ -17,7 +17,8 @@ import pytest
 
 from tests.bag_checks import check_bag_independently
 from tests.process_checks import (REPO, children_of, kill_marked, marked_processes, pids_alive,
-                                  start_run, wait_for)
+                                  start_run, wait_for,
+                                  wait_sim_started)
 
 pytestmark = pytest.mark.ros
 
@@ -32,8 +33,7 @@ def test_orchestrator_death_leaves_no_process_and_a_finalized_bag(tmp_path, sig)
                               "--duration", "20", "--quiet"])
     try:
         log = tmp_path / "out" / "logs" / "sim_node.log"
-        assert wait_for(lambda: log.exists() and "starting at t = 0" in log.read_text(), 120), \
-            "the simulator never started"
+        wait_sim_started(proc, log)
         time.sleep(1.0)                                      # mid-run
         assert proc.poll() is None, proc.communicate()
         children = children_of(proc.pid)
@@ -41,14 +41,13 @@ def test_orchestrator_death_leaves_no_process_and_a_finalized_bag(tmp_path, sig)
         assert len(children) == 5 and set(children) <= set(everyone), (children, everyone)
         os.kill(proc.pid, sig)
         t0 = time.monotonic()
+        wait_for(lambda: not set(marked_processes(marker)) - {proc.pid}, 15.0, interval=0.01)
+        children_gone = time.monotonic() - t0
         gone = wait_for(lambda: not marked_processes(marker), 15.0, interval=0.01)
         latency = time.monotonic() - t0
         _, err = proc.communicate(timeout=30)
     finally:
-        kill_marked(marker)
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
+        kill_marked(marker, proc)
     assert gone, f"left behind: {marked_processes(marker)}"
     assert not pids_alive(children)
     name = signal.Signals(sig).name
@@ -60,5 +59,5 @@ def test_orchestrator_death_leaves_no_process_and_a_finalized_bag(tmp_path, sig)
     assert (bag / "metadata.yaml").is_file(), sorted(p.name for p in bag.iterdir())
     counts = check_bag_independently(bag)
     assert counts["/ballbot/ground_truth/state"] > 50, counts
-    print(f"\n{name} of the orchestrator: last of {len(everyone)} processes gone after "
-          f"{latency:.2f} s; bag of {sum(counts.values())} messages finalized")
+    print(f"\n{name} of the orchestrator: its last child gone after {children_gone:.2f} s, the "
+          f"orchestrator after {latency:.2f} s; bag of {sum(counts.values())} messages finalized")

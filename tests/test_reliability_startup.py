@@ -91,7 +91,7 @@ def test_a_controller_that_never_subscribes_to_its_plan_is_named(tmp_path):
     try:
         _, err = proc.communicate(timeout=120)
     finally:
-        kill_marked(marker)
+        kill_marked(marker, proc)
     assert proc.returncode == 1, err
     errors = _error_lines(err)
     assert len(errors) == 1 and "Traceback" not in err, err
@@ -107,7 +107,7 @@ def test_a_tiny_start_timeout_names_what_the_recorder_misses(tmp_path):
     try:
         _, err = proc.communicate(timeout=60)
     finally:
-        kill_marked(marker)
+        kill_marked(marker, proc)
     assert proc.returncode == 1, err
     errors = _error_lines(err)
     assert len(errors) == 1 and "Traceback" not in err, err
@@ -154,10 +154,7 @@ def test_cold_cache_node_killed_mid_compile_leaves_nothing_and_the_next_run_work
         gone = wait_for(lambda: not marked_processes(marker), 10.0, interval=0.02)
         latency = time.monotonic() - t0
     finally:
-        kill_marked(marker)
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
+        kill_marked(marker, proc)
     assert gone, f"left behind: {marked_processes(marker)}"
     assert proc.returncode == 1 and "died (killed by SIGKILL" in err, err
     # the next run, on the same cache, compiles what is missing and completes
@@ -166,7 +163,7 @@ def test_cold_cache_node_killed_mid_compile_leaves_nothing_and_the_next_run_work
     try:
         _, err = proc.communicate(timeout=600)
     finally:
-        kill_marked(marker)
+        kill_marked(marker, proc)
     assert proc.returncode == 0, err
     print(f"\n{node.split(' -m ')[-1].split()[0]} SIGKILLed while cc ran: every process gone "
           f"{latency:.2f} s later; the next run on that cache completed")

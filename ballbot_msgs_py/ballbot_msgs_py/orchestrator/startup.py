@@ -32,7 +32,7 @@ COMPILER_NAMES = ("cc", "gcc", "cc1", "cc1plus", "clang", "as", "ld", "collect2"
 SCAN_PERIOD_S = 0.25
 
 
-def _process_table() -> dict[int, tuple[int, str]]:
+def process_table() -> dict[int, tuple[int, str]]:
     """{pid: (parent pid, name)} of the live processes."""
     table = {}
     for entry in Path("/proc").iterdir():
@@ -55,7 +55,7 @@ def _is_compiler(name: str) -> bool:
 
 def compiling(pids: dict[str, int], table: dict[int, tuple[int, str]] | None = None) -> list[str]:
     """Names (keys of ``pids``) of the processes that have a compiler among their descendants."""
-    table = _process_table() if table is None else table
+    table = process_table() if table is None else table
     busy = set()
     for pid, (_, name) in table.items():
         if not _is_compiler(name):
