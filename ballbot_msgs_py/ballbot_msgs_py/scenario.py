@@ -1,7 +1,7 @@
 """Scenario files (``config/scenarios/*.yaml``): load, validate, and follow the reference.
 
-Pure (numpy + yaml). Shared by the obstacle node, the orchestrator and the controller. The schema
-(issue 4) is fixed; every further key is optional::
+Pure (numpy + yaml). Shared by the obstacle node, the orchestrator and the controller. The core
+schema is fixed; every further key is optional::
 
     name: paper_static
     duration: 15.0                 # s of sim time, > 0
@@ -16,7 +16,7 @@ Pure (numpy + yaml). Shared by the obstacle node, the orchestrator and the contr
 
 Optional keys (defaults in brackets): ``robot_radius`` [0.0], ``disturbance`` [none],
 ``obstacles`` [none], ``obstacle_noise_std`` [0.0, m, Gaussian position noise the obstacle node
-adds unless its own ``position_noise_std`` is set], and ``robots`` for several robots (issue 8)::
+adds unless its own ``position_noise_std`` is set], and ``robots`` for several robots::
 
     robots:
       - {namespace: robot1, radius: 0.25, initial_state: [0, 0, 0, 0, 0],

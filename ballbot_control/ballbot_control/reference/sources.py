@@ -1,4 +1,4 @@
-"""Reference sources of the NMPC: planner paths, goal poses, velocity commands, hold (issue 8).
+"""Reference sources of the NMPC: planner paths, goal poses, velocity commands, hold.
 
 Pure (numpy). :class:`ReferenceManager` receives already-converted inputs, validates each one
 (a rejected input returns a reason string and leaves the active reference untouched), and at every

@@ -2,7 +2,7 @@
 
 Pure (numpy). A reference source is anything with ``sample(times) -> (K, 10)`` returning the
 reference state ``[q_r, q_r_dot]`` at sim times ``times`` [s]; the NMPC only uses that method,
-so later sources (goal poses, cmd_vel, issue 8) plug in beside :class:`TimedPath` and
+so other sources (goal poses, cmd_vel: :mod:`~ballbot_control.reference.sources`) plug in beside :class:`TimedPath` and
 :class:`HoldPosition`.
 
 Conventions: tilts are referenced to 0 (upright); the yaw reference is ``yaw`` (0 by default, or

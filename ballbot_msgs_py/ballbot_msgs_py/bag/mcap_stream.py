@@ -1,4 +1,4 @@
-"""A chunked MCAP writer with a fast message path, for :mod:`bag_writer`. Pure: no rclpy.
+"""A chunked MCAP writer with a fast message path, for :mod:`~ballbot_msgs_py.bag.writer`. Pure: no rclpy.
 
 The ``mcap`` package's ``Writer`` spends ~25 us of Python per message (a dataclass and a dozen
 small writes); this writer appends one packed header and the data to the open chunk (~3 us) and

@@ -1,4 +1,6 @@
-"""Replay a bag (directory or lone ``.mcap``) into a live graph (rclpy side of :mod:`bag_reader`).
+"""Replay a bag (directory or lone ``.mcap``) into a live graph.
+
+The rclpy side of :mod:`~ballbot_msgs_py.bag.reader`.
 
 Messages are published in log-time order, paced by the wall clock scaled by ``rate``, as the
 serialized bytes stored in the bag (``Publisher.publish(bytes)``: no decode, no encode).

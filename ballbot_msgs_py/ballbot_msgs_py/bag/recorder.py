@@ -1,4 +1,4 @@
-"""Record live topics into a rosbag2 MCAP bag (rclpy side of :mod:`bag_writer`).
+"""Record live topics into a rosbag2 MCAP bag (rclpy side of :mod:`~ballbot_msgs_py.bag.writer`).
 
 :class:`BagRecorder` attaches to any node: it subscribes with ``raw=True`` to the chosen topics
 (or all of them), polls the graph every ``poll_interval`` seconds for new ones, records each

@@ -15,7 +15,7 @@ plugin writes:
 Crash safety: a chunk is finished and handed to the OS when it holds ``chunk_size`` bytes
 (default 256 KiB) or its first message is ``flush_interval`` seconds old (default 0.5 s; the
 recorder also calls :meth:`BagWriter.poll` from a timer, so an idle chunk is flushed too). After a
-SIGKILL everything up to the last flushed chunk is on disk and :mod:`bag_reader` reads it; only
+SIGKILL everything up to the last flushed chunk is on disk and :mod:`~ballbot_msgs_py.bag.reader` reads it; only
 the summary, metadata record and metadata.yaml are missing.
 """
 
