@@ -42,7 +42,10 @@ from sensor_msgs.msg import JointState
 from visualization_msgs.msg import MarkerArray
 
 from ballbot_control.nmpc.controller import Nmpc, NmpcConfig, StateEstimate
-from ballbot_control.reference.trajectory import TimedPath
+from ballbot_control.nmpc.safe_stop import (PathExpiry, SafeStop, SafeStopConfig, StopCause,
+                                            held_obstacles)
+from ballbot_control.nmpc.supervision import (EstimateAge, FallbackReport, Freshness,
+                                              GateAction, ObstacleGate, ObstacleWatch)
 from ballbot_control.reference.inputs import ReferenceInputs, ReferenceInputsConfig
 from ballbot_msgs_py import obstacle_markers, topics
 from ballbot_msgs_py.config import require
@@ -143,26 +146,6 @@ def default_files() -> list:
             config_file("nmpc_node.yaml", "ballbot_control")]
 
 
-BRAKE_DECELERATION = 0.5  # m/s^2 of the brake-and-hold reference
-
-
-def braking_reference(estimate: StateEstimate, deceleration: float) -> TimedPath:
-    """Decelerate along the current velocity at ``deceleration`` [m/s^2], then hold.
-
-    Sampled at 0.1 s, so the reference's velocity falls linearly to zero (no jump back to a
-    point already passed).
-    """
-    p, v = estimate.x[0:2], estimate.x[5:7]
-    speed = float(np.hypot(*v))
-    t0 = estimate.stamp_ns / NS
-    if speed < 1e-3:
-        return TimedPath([t0], p[None, :], float(estimate.x[4]))
-    t_stop = speed / deceleration
-    ts = np.linspace(0.0, t_stop, max(2, int(np.ceil(t_stop / 0.1)) + 1))
-    pts = p[None, :] + np.outer(ts - 0.5 * deceleration * ts ** 2 / speed, v)
-    return TimedPath(t0 + ts, pts, float(estimate.x[4]))
-
-
 class NmpcNode(Node):
     """ROS wrapper of :class:`~ballbot_control.nmpc.controller.Nmpc`."""
 
@@ -179,31 +162,30 @@ class NmpcNode(Node):
         self.diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, DIAGNOSTICS)
         subscribe(self, JointState, topics.ESTIMATE, self._on_estimate, STREAM)
         subscribe(self, MarkerArray, topics.OBSTACLES, self._on_obstacles, STREAM)
-        self.obstacles: dict[int, list] = {}        # stamp_ns -> obstacles (recent few)
-        self.latest_obstacles: tuple[int, list] = (-1, [])
-        self.pending: tuple[StateEstimate, float] | None = None
         self.last: tuple[int, JointState] | None = None
         self.result = None
         self.counts = {"commands": 0, "resent": 0, "dropped_estimates": 0, "off_grid": 0,
-                       "dropped_obstacles": 0, "obstacle_timeouts": 0, "rejected_obstacles": 0}
+                       "dropped_obstacles": 0, "obstacle_timeouts": 0, "rejected_obstacles": 0,
+                       "stale_estimates": 0, "future_estimates": 0, "future_obstacles": 0,
+                       "slack_steps": 0}
         self._next_diag_ns: int | None = None
+        # the policy (ballbot_control.nmpc.supervision, .safe_stop): pure, unit-tested
+        self.gate = ObstacleGate(int(config.obstacle_timeout * NS))
+        self.watch = ObstacleWatch(int(config.obstacle_loss_timeout * NS))
+        self.age = EstimateAge(int(config.estimate_timeout * NS), int(config.stale_after * NS),
+                               config.command_delay, self.period_ns / NS,
+                               config.latency_compensation)
+        cfg = self.controller.config
+        self.safe_stop = SafeStop(SafeStopConfig(
+            deceleration=config.reference.stop_deceleration,
+            obstacle_margin=cfg.robot_radius + cfg.safety_margin,
+            extrapolation_ns=int(round(cfg.horizon * NS))))
+        self.expiry = PathExpiry(self.safe_stop.config.arrival_tolerance)
+        self.report = FallbackReport()
         # wall clock: the lockstep obstacle wait times out even while sim time stands still,
         # and no timer callback rides on every /clock message
         self._timer = self.create_timer(0.02, self._check_pending,
                                         clock=Clock(clock_type=ClockType.STEADY_TIME))
-        self._age_min = math.inf        # realtime: smallest (wall - stamp) seen [s]
-        self._solve_ema = 0.004         # realtime: running solve time [s]
-        self.counts["stale_estimates"] = 0
-        self.counts["future_estimates"] = 0
-        self.counts["future_obstacles"] = 0
-        self.counts["slack_steps"] = 0
-        # obstacle loss: since when (sim ns) the controller brakes and holds, and where
-        self._obstacles_seen = False
-        self._lost_since: int | None = None
-        self._hold = None
-        self._fallback_kind = "none"
-        self._fallback_reason = ""
-        self._fallback_since: int | None = None
         self._slack_period_max = 0.0
         # real time: start warm (the cold start's 30 SQP iterations outlast a control period)
         self.controller.warm_up(keep=config.mode == "realtime")
@@ -237,23 +219,17 @@ class NmpcNode(Node):
         stamp = stamps.pop() if len(stamps) == 1 else None
         if stamp is None:   # empty (or mixed) set: the markers' header stamp, if any
             stamp = (to_ns(msg.markers[0].header.stamp)
-                     if msg.markers else self.latest_obstacles[0])
+                     if msg.markers else self.gate.latest_stamp_ns)
         if self._too_far_ahead(stamp):
             self.counts["future_obstacles"] += 1
             self._warn(f"dropped obstacle message stamped {stamp} ns: more than "
                        f"{self.config.max_future:g} s in the future")
             return
-        self._obstacles_seen = True
-        if self._lost_since is not None:
+        if self.watch.message(stamp):
             self.get_logger().info(f"obstacles back at {stamp} ns: leaving brake_and_hold")
-            self._lost_since, self._hold = None, None
-        if stamp >= self.latest_obstacles[0]:
-            self.latest_obstacles = (stamp, decoded.obstacles)
-        self.obstacles[stamp] = decoded.obstacles
-        while len(self.obstacles) > 8:
-            del self.obstacles[min(self.obstacles)]
-        if self.pending is not None and self.pending[0].stamp_ns in self.obstacles:
-            self._solve(self.pending[0], self.obstacles[self.pending[0].stamp_ns])
+        ready = self.gate.add(stamp, decoded.obstacles)
+        if ready is not None:
+            self._solve(ready, self.gate.obstacles_for(ready.stamp_ns))
 
     def _on_estimate(self, msg: JointState) -> None:
         try:
@@ -269,7 +245,8 @@ class NmpcNode(Node):
             self.cmd_pub.publish(self.last[1])          # lockstep resend
             self.counts["resent"] += 1
             return
-        if self.pending is not None and stamp == self.pending[0].stamp_ns:
+        pending = self.gate.pending
+        if pending is not None and stamp == pending.stamp_ns:
             return                                      # still waiting for its obstacles
         if self._too_far_ahead(stamp):
             self.counts["future_estimates"] += 1
@@ -281,94 +258,71 @@ class NmpcNode(Node):
             self._warn(f"dropped out-of-order estimate at {stamp} ns (last {self.last[0]} ns)")
             return
         x = np.concatenate([q, qd])
-        d_hat = q3 - self.model.known_acceleration(x)
-        estimate = StateEstimate(stamp, x, d_hat)
-        if self.config.mode == "realtime" and self._obstacles_seen and self._lost_since is None \
-                and self.get_clock().now().nanoseconds - self.latest_obstacles[0] \
-                > int(self.config.obstacle_loss_timeout * NS):
-            self._obstacles_lost(stamp)
-        if self.config.mode == "lockstep" and stamp not in self.obstacles \
-                and self._lost_since is None and self.count_publishers(topics.OBSTACLES) > 0:
-            self.pending = (estimate, time.monotonic() + self.config.obstacle_timeout)
-            return
-        self._solve(estimate, self.obstacles.get(stamp, self.latest_obstacles[1]))
+        estimate = StateEstimate(stamp, x, q3 - self.model.known_acceleration(x))
+        lockstep = self.config.mode == "lockstep"
+        publisher = lockstep and self.count_publishers(topics.OBSTACLES) > 0
+        # no newer obstacles for the loss timeout: against /clock in real time; in lockstep
+        # against the estimate's stamp once no obstacle publisher is left to wait for
+        if not lockstep or not publisher:
+            now = stamp if lockstep else self.get_clock().now().nanoseconds
+            if self.watch.check(now, stamp):
+                self._log_loss(stamp)
+        decision = self.gate.offer(estimate, time.monotonic_ns(),
+                                   wait=publisher and not self.watch.lost)
+        if decision.action is GateAction.SOLVE:
+            self._solve(estimate, decision.obstacles)
 
     def _check_pending(self) -> None:
-        if self.pending is not None and time.monotonic() >= self.pending[1]:
-            estimate = self.pending[0]
-            self.counts["obstacle_timeouts"] += 1
-            self._warn(f"no obstacle message stamped {estimate.stamp_ns} ns within "
-                       f"{self.config.obstacle_timeout:g} s; using the latest "
-                       f"({self.latest_obstacles[0]} ns)")
-            if self._obstacles_seen:
-                self._obstacles_lost(estimate.stamp_ns)
-            self._solve(estimate, self.latest_obstacles[1])
+        estimate = self.gate.expire(time.monotonic_ns())
+        if estimate is None:
+            return
+        self.counts["obstacle_timeouts"] += 1
+        self._warn(f"no obstacle message stamped {estimate.stamp_ns} ns within "
+                   f"{self.config.obstacle_timeout:g} s; using the latest "
+                   f"({self.gate.latest_stamp_ns} ns)")
+        if self.watch.wait_timed_out(estimate.stamp_ns):
+            self._log_loss(estimate.stamp_ns)
+        self._solve(estimate, self.gate.latest)
 
-    def _obstacles_lost(self, stamp_ns: int) -> None:
-        """No obstacle picture any more: brake and hold where we are, keeping the last obstacles
-        (predicted at constant velocity) in the problem, until a new obstacle message comes."""
-        self._lost_since = stamp_ns
+    def _log_loss(self, stamp_ns: int) -> None:
         self.get_logger().warning(
-            f"obstacle messages lost at {stamp_ns} ns (last {self.latest_obstacles[0]} ns): "
+            f"obstacle messages lost at {stamp_ns} ns (last {self.gate.latest_stamp_ns} ns): "
             "brake_and_hold with the last obstacles")
 
     # ---- the control step -----------------------------------------------------------------
-    def _realtime_delay(self, stamp_ns: int) -> float | None:
-        """Real time: the expected delay [s] from ``stamp_ns`` until the torque acts, or None
-        when the estimate is stale (it waited behind a slow solve; a newer one is queued).
-
-        ``age = wall - stamp`` holds a clock offset plus the transport latency; its running
-        floor is the best-case latency, ``age - floor`` the extra lag of this estimate. The
-        floor creeps up by 2 ms per control step, so a sim that runs persistently behind the
-        wall clock (a loaded machine) is absorbed within a few steps; only a sudden backlog
-        counts as stale.
-        """
-        age = time.monotonic() - stamp_ns / NS
-        self._age_min = min(self._age_min + 0.002, age)
-        lag = age - self._age_min
-        if lag > self.config.stale_after:
-            return None
-        if not self.config.latency_compensation:
-            return 0.0
-        return min(self.config.command_delay + lag + self._solve_ema, self.period_ns / NS)
+    def _stop_causes(self, estimate: StateEstimate) -> list[StopCause]:
+        causes = []
+        if self.watch.lost:
+            causes.append(StopCause.OBSTACLES_LOST)
+        if self.reference.kind == "stop":
+            causes.append(StopCause.CMD_VEL_STALE)
+        if self.expiry.check(self.reference.timed_end, estimate.stamp_ns, estimate.x):
+            causes.append(StopCause.PATH_EXPIRED)
+        return causes
 
     def _solve(self, estimate: StateEstimate, obstacles) -> None:
-        self.pending = None
         reference = self.reference.current(estimate.stamp_ns, estimate.x[:5])
-        if self._lost_since is not None:
-            if self._hold is None:
-                self._hold = braking_reference(estimate, BRAKE_DECELERATION)
-            reference = self._hold
-        delay = 0.0
-        stale_reason = ""
+        if self.watch.lost:
+            obstacles = held_obstacles(obstacles, estimate.stamp_ns,
+                                       self.safe_stop.config.extrapolation_ns)
+        hold = self.safe_stop.update(self._stop_causes(estimate), estimate.stamp_ns,
+                                     estimate.x, obstacles)
+        if hold is not None:
+            reference = hold
+        freshness = Freshness(False)
         if self.config.mode == "realtime":
-            behind = self.get_clock().now().nanoseconds - estimate.stamp_ns
-            if behind > int(self.config.estimate_timeout * NS):
-                stale_reason = f"stale estimate: {behind / 1e6:.0f} ms behind /clock"
-            else:
-                delay = self._realtime_delay(estimate.stamp_ns)
-                if delay is None:
-                    stale_reason = "stale estimate: behind its latency floor (real time)"
-        if stale_reason:
+            freshness = self.age.judge(estimate.stamp_ns, self.get_clock().now().nanoseconds,
+                                       time.monotonic_ns())
+        if freshness.stale:
             self.counts["stale_estimates"] += 1
-            result = self.controller.fallback_step(estimate, stale_reason)
+            result = self.controller.fallback_step(estimate, freshness.reason)
         else:
-            result = self.controller.step(estimate, reference, obstacles, delay=delay)
-            self._solve_ema += 0.1 * (result.solve_time - self._solve_ema)
+            result = self.controller.step(estimate, reference, obstacles, delay=freshness.delay)
+            self.age.record_solve(result.solve_time)
         self.result = result
-        # a solver/stale fallback names itself; brake_and_hold is the mode of a normal solve
-        kind = result.fallback
-        if kind == "none" and self._lost_since is not None:
-            kind = "brake_and_hold"
-        if kind != "none":
-            if self._fallback_since is None or kind != self._fallback_kind:
-                self._fallback_since = (self._lost_since if kind == "brake_and_hold"
-                                        else estimate.stamp_ns)
-            self._fallback_reason = (f"obstacle messages lost at {self._lost_since} ns"
-                                     if kind == "brake_and_hold" else result.status)
-        else:
-            self._fallback_since = None
-        self._fallback_kind = kind
+        stop = self.safe_stop
+        self.report.update(estimate.stamp_ns, result.fallback, result.status,
+                           stop.reason() if stop.fault else "", stop.since_ns)
         if math.isfinite(result.slack_max) and result.slack_max > 1e-6:
             self.counts["slack_steps"] += 1
             self._slack_period_max = max(self._slack_period_max, result.slack_max)
@@ -400,10 +354,12 @@ class NmpcNode(Node):
                        # the largest slack since the last diagnostics, so none is missed
                        "slack_max": max(self._slack_period_max,
                                         r.slack_max if math.isfinite(r.slack_max) else 0.0),
-                       "active_obstacles": r.active_obstacles, "fallback": self._fallback_kind,
-                       "fallback_reason": self._fallback_reason,
-                       "fallback_since_ns": (-1 if self._fallback_since is None
-                                             else self._fallback_since),
+                       "active_obstacles": r.active_obstacles, "fallback": self.report.kind,
+                       "fallback_reason": self.report.reason,
+                       "fallback_since_ns": (-1 if self.report.since_ns is None
+                                             else self.report.since_ns),
+                       # any safe stop, a stale cmd_vel included (not a fault: no fallback)
+                       "safe_stop": self.safe_stop.reason(),
                        "fallback_count": r.fallback_count, "solver": self.controller.config.solver,
                        # QPs that hpipm did not solve and piqp answered (stage-wise layout)
                        "qp_backup_solves": getattr(self.controller.solver, "backup_solves", 0),
@@ -412,7 +368,7 @@ class NmpcNode(Node):
         # publishers refused by DDS on any input (each (topic, policy) also logged once)
         values["incompatible_qos_events"] = qos_watch(self).total
         self._slack_period_max = 0.0
-        level = "OK" if r.success and self._fallback_kind == "none" else "WARN"
+        level = "OK" if r.success and self.report.kind == "none" else "WARN"
         if r.slack_max > 1e-6 and math.isfinite(r.slack_max):
             level = "WARN"
         status = diagnostic_status(f"{self.get_fully_qualified_name()}: cbf-nmpc", values, level=level,

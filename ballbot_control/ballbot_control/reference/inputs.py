@@ -250,6 +250,11 @@ class ReferenceInputs:
         """Kind of the active reference: none, hold, path, goal, cmd_vel or stop."""
         return self.manager.kind
 
+    @property
+    def timed_end(self) -> tuple[int, np.ndarray] | None:
+        """(last stamp [ns], last pose (2,) [m]) of the active timed path, else None."""
+        return self.manager.timed_end
+
     def diagnostic_values(self) -> dict[str, str]:
         """Key/values for the controller's /diagnostics status."""
         out = {"reference_source": self.manager.kind}

@@ -38,7 +38,7 @@ import math
 
 import numpy as np
 
-from ballbot_control.reference.trajectory import HoldPosition, TimedPath
+from ballbot_control.reference.trajectory import BrakingReference, HoldPosition, TimedPath
 from ballbot_msgs_py.config import require
 from ballbot_msgs_py.stamps import NS_PER_S
 from ballbot_sim.dynamics import N_X
@@ -154,32 +154,6 @@ class VelocityReference:
         return _states(xy, v, yaw, self.yaw_rate)
 
 
-class StoppingReference:
-    """Brake from ``position``/``velocity`` at ``t0`` [s] at ``deceleration`` [m/s^2], then hold."""
-
-    def __init__(self, position, velocity, t0: float, deceleration: float, yaw: float):
-        self.position = np.asarray(position, dtype=float).reshape(2)
-        self.velocity = np.asarray(velocity, dtype=float).reshape(2)
-        self.t0, self.yaw = float(t0), float(yaw)
-        self.stop_duration = float(np.linalg.norm(self.velocity)) / float(deceleration)
-
-    @property
-    def rest_position(self) -> np.ndarray:
-        """Where the reference comes to rest [m]."""
-        return self.position + 0.5 * self.stop_duration * self.velocity
-
-    def sample(self, times) -> np.ndarray:
-        """Reference states (K, 10) at ``times`` [s]."""
-        t = np.atleast_1d(np.asarray(times, dtype=float))
-        td = self.stop_duration
-        tau = np.clip(t - self.t0, 0.0, td)
-        frac = tau - tau**2 / (2.0 * td) if td > 0.0 else tau * 0.0
-        speed = 1.0 - tau / td if td > 0.0 else tau * 0.0
-        xy = self.position + frac[:, None] * self.velocity
-        v = speed[:, None] * self.velocity
-        return _states(xy, v, self.yaw, 0.0)
-
-
 def _finite(*arrays) -> bool:
     return all(np.all(np.isfinite(np.asarray(a, dtype=float))) for a in arrays)
 
@@ -206,6 +180,8 @@ class ReferenceManager:
         self._pending: _Pending | None = None
         self._active_key: tuple | None = None       # identity of the active path/goal input
         self._cmd_stale_ns: int | None = None
+        self.timed_end: tuple[int, np.ndarray] | None = None  # (last stamp [ns], last pose) of
+        #                                                       the active timed path, if any
 
     # ---- inputs -----------------------------------------------------------------------------
     def submit_path(self, frame: str, stamps_ns, xy, arrival_ns: int,
@@ -294,7 +270,7 @@ class ReferenceManager:
         if self.kind == VELOCITY and t_ns > self._cmd_stale_ns:
             t_stale = self._cmd_stale_ns / NS_PER_S
             s = self.source.sample([t_stale])[0]
-            stop = StoppingReference(s[0:2], s[5:7], t_stale, self.config.stop_deceleration, s[4])
+            stop = BrakingReference(s[0:2], s[5:7], t_stale, self.config.stop_deceleration, s[4])
             p = stop.rest_position
             self._switch(STOP, stop, t_ns, events,
                          f"cmd_vel older than {self.config.cmd_vel_timeout:g} s: stop and hold at "
@@ -334,10 +310,13 @@ class ReferenceManager:
                 ref = _line(np.vstack([xy, pts]), speed, t_s, yaw)
                 detail = f"{len(pts)} poses without timing, at {speed:g} m/s from the estimate"
         self._switch(p.kind, ref, t_ns, events, detail)
+        if p.kind == PATH and p.data[1]:
+            self.timed_end = (int(p.data[2][-1]), p.data[3][-1].copy())
         self._active_key = key
 
     def _switch(self, kind, source, t_ns, events, detail) -> None:
         events.append(ReferenceEvent(int(t_ns), self.kind, kind, detail))
+        self.timed_end = None
         self.kind, self.source = kind, source
 
 

@@ -11,6 +11,7 @@ a held value); planar velocities follow the path slope.
 
 from __future__ import annotations
 
+import math
 from typing import Protocol
 
 import numpy as np
@@ -104,6 +105,71 @@ class HoldPosition:
         """Constant reference state, (K, 10)."""
         k = np.atleast_1d(np.asarray(times, dtype=float)).size
         return _states(np.repeat(self.position[None, :], k, axis=0), np.zeros((k, 2)), self.yaw)
+
+
+class BrakingReference:
+    """Brake from ``position``/``velocity`` at ``t0`` to rest at ``deceleration``, then hold.
+
+    The one braking profile of the controller: a stale velocity command, a lost obstacle picture
+    and an expired path all stop along it. The reference decelerates uniformly along its
+    velocity; its speed falls linearly to zero at ``t0 + stop_duration`` (no jump back to a
+    point already passed), where it rests at :attr:`rest_position`.
+
+    Parameters
+    ----------
+    position, velocity : array_like, shape (2,)
+        Reference position [m] and velocity [m/s] at ``t0``.
+    t0 : float
+        Start of the braking [s] (sim time).
+    deceleration : float
+        Braking deceleration [m/s^2], > 0.
+    yaw : float
+        Yaw reference [rad], held.
+    rest : array_like, shape (2,), optional
+        Where to come to rest [m]; default the braking point ``position + velocity *
+        stop_duration / 2``. Another point (a hold point moved clear of obstacles) is reached
+        along the same time profile, scaled to the displacement; the stop then lasts at least
+        the rest-to-rest time ``2 sqrt(|rest - position| / deceleration)``.
+    """
+
+    def __init__(self, position, velocity, t0: float, deceleration: float, yaw: float = 0.0,
+                 rest=None):
+        if not deceleration > 0.0:
+            raise ValueError(f"deceleration must be > 0 m/s^2, got {deceleration}")
+        self.position = np.asarray(position, dtype=float).reshape(2)
+        self.velocity = np.asarray(velocity, dtype=float).reshape(2)
+        self.t0, self.yaw = float(t0), float(yaw)
+        braking = float(np.linalg.norm(self.velocity)) / float(deceleration)
+        self.braking_point = self.position + 0.5 * braking * self.velocity
+        target = self.braking_point if rest is None else np.asarray(rest, dtype=float).reshape(2)
+        self._shift = target - self.position
+        if rest is not None:
+            braking = max(braking, 2.0 * math.sqrt(float(np.linalg.norm(self._shift))
+                                                   / float(deceleration)))
+        self.stop_duration = braking
+
+    @staticmethod
+    def stopping_distance(speed: float, deceleration: float) -> float:
+        """Distance [m] to rest from ``speed`` [m/s] at ``deceleration`` [m/s^2]."""
+        return 0.5 * speed * speed / deceleration
+
+    @property
+    def rest_position(self) -> np.ndarray:
+        """Where the reference comes to rest [m], (2,)."""
+        return self.position + self._shift
+
+    def sample(self, times) -> np.ndarray:
+        """Reference states (K, 10) at ``times`` [s]; velocities are the profile's slope."""
+        t = np.atleast_1d(np.asarray(times, dtype=float))
+        td = self.stop_duration
+        if td > 0.0:
+            tau = np.clip(t - self.t0, 0.0, td)
+            frac = (2.0 * tau - tau ** 2 / td) / td          # 0 -> 1, slope 2/td -> 0
+            rate = np.where(t - self.t0 < td, 2.0 * (1.0 - tau / td) / td, 0.0)
+        else:
+            frac, rate = np.ones_like(t), np.zeros_like(t)
+        return _states(self.position + frac[:, None] * self._shift,
+                       rate[:, None] * self._shift, self.yaw)
 
 
 def from_waypoints(waypoints, speed: float, start_time: float = 0.0,
