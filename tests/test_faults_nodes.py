@@ -3,7 +3,8 @@
 * SIGKILL of each node in turn during ``orchestrate.py run``: the orchestrator names the dead
   node, stops the others, exits 1; the bag opens with the ``mcap`` reader; no process survives.
 * Loss of the obstacle node in a running graph: the controller falls back to brake-and-hold with
-  the last obstacles, within one control period, and its diagnostics say so.
+  the last obstacles within one control period and says so; the robot stops within 3 s, holds
+  within 0.1 m, upright and clear, and resumes when a new obstacle node publishes.
 * A stale ESO estimate (a relay delaying the estimate path well beyond a control period): the
   controller uses its fallback, and says so.
 * A delaying relay on the measurement path (5, 10, 20 ms, real-time mode): measured stability.
@@ -95,7 +96,8 @@ def test_sigkill_of_each_node_is_named_and_the_run_stops(tmp_path, victim):
 # --- graphs started here ----------------------------------------------------------------------
 
 def _start_graph(tmp_path, probe_node: Probe, scenario: Path, duration: float, mode: str = "lockstep",
-                 nmpc_args=(), eso_args=(), sim_args=(), with_obstacles=True) -> dict:
+                 nmpc_args=(), eso_args=(), sim_args=(), with_obstacles=True,
+                 plan: bool = True) -> dict:
     from ballbot_msgs_py import conversions as cv
     from ballbot_msgs_py.orchestrator.run_monitor import plan_samples
     from ballbot_msgs_py.scenario import load_scenario
@@ -103,9 +105,7 @@ def _start_graph(tmp_path, probe_node: Probe, scenario: Path, duration: float, m
     procs["nmpc"] = NodeProcess("ballbot_control.nmpc_node", ROS + [
                                 "-p", f"mode:={mode}", *nmpc_args], tmp_path, name="nmpc_node")
     if with_obstacles:
-        procs["obstacles"] = NodeProcess(
-            "ballbot_obstacles.obstacles_node", ROS + ["-p", f"scenario_file:={scenario}"],
-            tmp_path)
+        procs["obstacles"] = _obstacles_node(tmp_path, scenario)
     if with_obstacles:
         # the controller waits for obstacles only once it has discovered their publisher; let
         # discovery settle before t = 0, or a run may start blind to them
@@ -115,9 +115,10 @@ def _start_graph(tmp_path, probe_node: Probe, scenario: Path, duration: float, m
         time.sleep(1.0)
     sc = load_scenario(scenario)
     times, pts = plan_samples(sc.robot_specs[0].reference)
-    # the controller's plan subscription is volatile (default QoS): publish once it matched
-    _wait_for(lambda: probe_node.plan_pub.get_subscription_count() > 0, 60)
-    probe_node.plan_pub.publish(cv.path_msg([int(round(t * NS)) for t in times], pts))
+    if plan:   # else the robot balances where it starts until an input arrives
+        # the controller's plan subscription is volatile (default QoS): publish once it matched
+        _wait_for(lambda: probe_node.plan_pub.get_subscription_count() > 0, 60)
+        probe_node.plan_pub.publish(cv.path_msg([int(round(t * NS)) for t in times], pts))
     init = json.dumps([float(v) for v in sc.robot_specs[0].initial_state])
     procs["sim"] = NodeProcess("ballbot_sim.sim_node", ROS + [
         "-p", f"duration:={duration}", "-p", f"mode:={mode}", "-p", f"initial_state:={init}",
@@ -139,53 +140,76 @@ def _nmpc_diags(p: Probe) -> list[dict]:
         return [v for name, v in p.diags if "nmpc" in name]
 
 
-def test_obstacle_node_loss_brakes_and_holds_with_the_last_obstacles(probe, node_processes,
-                                                                      tmp_path, record_property):
-    """Kill obstacles_node at t = 3 s (robot moving along the paper's line): within one control
-    period (+ the lockstep obstacle wait) the controller switches to brake-and-hold, its
-    diagnostics report ``brake_and_hold`` and since when, and the robot stays upright and clear
-    of the last obstacles it knew."""
+def _obstacles_node(tmp_path, scenario: Path, name: str = "obstacles_node") -> NodeProcess:
+    return NodeProcess("ballbot_obstacles.obstacles_node", ROS + [
+        "-p", f"scenario_file:={scenario}"], tmp_path, name=name)
+
+
+def test_obstacle_node_loss_stops_holds_and_resumes(probe, node_processes, tmp_path,
+                                                    record_property):
+    """issue 17 item 3, lockstep. Kill obstacles_node at t = 3 s (robot moving along the
+    paper's line at ~0.35 m/s): the controller reports ``brake_and_hold`` within one control
+    period (+ the lockstep obstacle wait); the robot's speed is below 0.05 m/s within 3 s; it
+    then holds within 0.1 m of where it stopped, upright and clear of the last obstacles, until
+    a new obstacle node publishes again; then it resumes and reaches the end of its path.
+
+    Speed: the mean ground-truth velocity over 0.5 s (tests/safe_stop_check.py: D(t) shakes the
+    ball at 10 Hz, so an instantaneous speed never falls below ~0.05 m/s even at rest)."""
+    from ballbot_msgs_py.scenario import load_scenario
+    from tests.safe_stop_check import clearance, stop_figures
+
     p = probe("fault_obstacle_loss", attacker=False)
-    procs = _start_graph(tmp_path, p, PAPER_STATIC, 8.0)
+    procs = _start_graph(tmp_path, p, PAPER_STATIC, 30.0)
     node_processes += list(procs.values())
     assert _wait_for(lambda: p.sim_time_ns() >= 3 * NS, 240), procs["sim"].logs()
-    with p.lock:
-        last_obstacle = max(p.markers) if p.markers else 0
     procs["obstacles"].popen.send_signal(signal.SIGKILL)
-    t_kill = p.sim_time_ns()
-    _wait_end(procs, 60.0)
+    procs["obstacles"].popen.wait()
+    with p.lock:
+        last_obstacle = max(p.markers)
+    # hold for at least 4 s of sim time, then bring the obstacle picture back
+    assert _wait_for(lambda: p.sim_time_ns() >= last_obstacle + 4 * NS, 120), procs["sim"].logs()
+    revived = _obstacles_node(tmp_path, PAPER_STATIC, "obstacles_node_2")
+    node_processes.append(revived)
+    assert _wait_for(lambda: p.markers and p.markers[-1] > last_obstacle + 4 * NS, 120), \
+        revived.logs()
+    with p.lock:
+        back = min(m for m in p.markers if m > last_obstacle)
+    _wait_end(procs, 120.0)
     assert procs["sim"].popen.returncode == 0, procs["sim"].logs() + procs["nmpc"].logs()
     assert procs["nmpc"].alive(), procs["nmpc"].logs()
-    truth = check_truth(p, 8 * NS)
+    truth = check_truth(p, 30 * NS)
     diags = _nmpc_diags(p)
-    after = [d for d in diags if int(d.get("stamp_ns", "0")) > t_kill]
-    assert after, "no controller diagnostics after the obstacle node died"
-    assert after[-1].get("fallback") == "brake_and_hold", after[-1]
-    since = int(after[-1]["fallback_since_ns"])
+    during = [d for d in diags if last_obstacle < int(d.get("stamp_ns", "0")) < back]
+    brief = [(int(d["stamp_ns"]) / NS, d.get("fallback"), d.get("fallback_reason"),
+              d.get("safe_stop")) for d in during]
+    # brake_and_hold, or a fallback of the solver (it names itself first) during the stop
+    assert during and all(d.get("fallback") != "none" and "obstacle messages lost"
+                          in d.get("safe_stop", "") for d in during), brief
+    assert during[-1].get("fallback") == "brake_and_hold", brief
+    since = int(during[-1]["fallback_since_ns"])
     assert since - last_obstacle <= CTRL_NS + int(0.5 * NS), (since, last_obstacle)
+    after = [d for d in diags if int(d.get("stamp_ns", "0")) > back]
+    assert after and after[-1].get("fallback") == "none", after[-1:]
     with p.lock:
-        final = max(p.truth, key=lambda t: t[0])
-    # D(t) of eq. (26) shakes the ball at 10 Hz (instantaneous speed up to ~0.09 m/s even when
-    # holding at the goal of an undisturbed run), so rest is the mean velocity over the last 1 s
-    truth_sorted = sorted(p.truth, key=lambda t: t[0])
-    before = np.array([t[2][:2] for t in truth_sorted if t_kill - NS <= t[0] <= t_kill])
-    last_s = np.array([t[2][:2] for t in truth_sorted if t[0] >= final[0] - NS])
-    speed_before = float(np.hypot(*before.mean(axis=0)))
-    speed = float(np.hypot(*last_s.mean(axis=0)))
-    # Known weakness (docs/RELIABILITY.md): the brake-and-hold reference does not reliably stop
-    # the robot next to the first obstacle; measured mean speeds 5 s after the loss ranged from
-    # 0.00 to 0.31 m/s (0.35-0.38 m/s before). So only detection, safety and the report are
-    # required here, and the speeds are recorded.
-    from ballbot_msgs_py.scenario import load_scenario
-    centres, _, radii = load_scenario(PAPER_STATIC).obstacle_arrays()[:3]
-    xy = np.array([t[1][:2] for t in truth_sorted])
-    clearance = min(float((np.linalg.norm(xy - centres[i], axis=1) - radii[i]).min())
-                    for i in range(len(radii)))
-    assert clearance >= 0.0, f"hit a last-known obstacle: clearance {clearance:.3f} m"
-    record_property("brake", {"speed_before": speed_before, "speed_after": speed,
-                              "min_clearance_m": clearance})
-    print(f"\nobstacle node lost at {t_kill / NS:.2f} s: brake_and_hold from {since / NS:.3f} s, "
-          f"mean speed {speed_before:.3f} -> {speed:.3f} m/s, max tilt {truth['max_tilt_deg']:.2f} deg")
+        samples = list(p.truth)
+    fig = stop_figures(samples, last_obstacle, back)
+    sc = load_scenario(PAPER_STATIC)
+    centres, _, radii = sc.obstacle_arrays()[:3]
+    clear = clearance(samples, centres, radii)
+    end = np.array(sc.robot_specs[0].reference.waypoints[-1])
+    final = max(samples, key=lambda r: r[0])
+    final_error = float(np.hypot(*(final[1][:2] - end)))
+    record_property("safe_stop", {"stop_delay_s": fig.stop_delay, "hold_drift_m": fig.hold_drift,
+                                  "speed_before": fig.speed_before, "min_clearance_m": clear,
+                                  "final_error_m": final_error, "back_s": back / NS})
+    print(f"\nobstacle node lost after {last_obstacle / NS:.2f} s, back at {back / NS:.2f} s: "
+          f"{fig.line()}; clearance {clear:.3f} m; final error {final_error:.3f} m; "
+          f"max tilt {truth['max_tilt_deg']:.2f} deg over the run")
+    assert fig.stop_delay <= 3.0, fig.line()
+    assert fig.hold_drift <= 0.1, fig.line()
+    assert fig.max_tilt_deg < 15.0, fig.line()
+    assert clear >= 0.0, f"hit a last-known obstacle: clearance {clear:.3f} m"
+    assert final_error < 0.1, f"did not resume: {final_error:.3f} m from the end of the path"
 
 
 def test_stale_estimate_makes_the_controller_fall_back(probe, node_processes, tmp_path):

@@ -284,3 +284,16 @@ def test_safe_stop_config_errors_name_the_key():
         SafeStopConfig(deceleration=0.0)
     with pytest.raises(ConfigError, match="hold_clearance"):
         SafeStopConfig(hold_clearance=-1.0)
+
+
+def test_a_stop_for_lost_obstacles_reports_its_pause_when_released():
+    stop = SafeStop()
+    stop.update([StopCause.OBSTACLES_LOST], 3 * NS, np.zeros(10))
+    assert stop.update([StopCause.OBSTACLES_LOST], 4 * NS, np.zeros(10)) is not None
+    assert stop.pause_ns == 0
+    assert stop.update([], 9 * NS, np.zeros(10)) is None and stop.pause_ns == 6 * NS
+    assert stop.update([], 10 * NS, np.zeros(10)) is None and stop.pause_ns == 0
+    # a stale command or an expired path ends with a new input: nothing to postpone
+    stop.update([StopCause.CMD_VEL_STALE], 11 * NS, np.zeros(10))
+    stop.update([], 12 * NS, np.zeros(10))
+    assert stop.pause_ns == 0

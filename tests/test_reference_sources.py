@@ -251,3 +251,19 @@ def test_config_errors_name_the_field():
         ReferenceSourcesConfig(cmd_vel_timeout=-1.0)
     with pytest.raises(ConfigError, match="stop_deceleration"):
         ReferenceSourcesConfig(stop_deceleration=0.0)
+
+
+def test_postponed_timed_path_resumes_from_where_it_was():
+    m = ReferenceManager(ReferenceSourcesConfig())
+    m.submit_path("odom", [0, 10 * S], [[0.0, 0.0], [1.0, 0.0]], 0)
+    m.current(0, np.zeros(5))
+    assert m.timed_end[0] == 10 * S
+    event = m.postpone(5 * S, 2 * S)
+    assert "2.000 s later" in str(event)
+    src, events = m.current(5 * S, np.zeros(5))
+    assert not events and m.timed_end[0] == 12 * S
+    assert np.allclose(src.sample([5.0])[0, 0:2], [0.3, 0.0])     # where it was at 3 s
+    assert np.allclose(src.sample([12.0])[0, 0:2], [1.0, 0.0])
+    m.submit_velocity([0.1, 0.0], 0.0, 6 * S, frame="odom")
+    m.current(6 * S, np.zeros(5))
+    assert m.postpone(6 * S, S) is None and m.timed_end is None

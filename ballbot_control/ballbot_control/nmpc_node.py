@@ -296,7 +296,9 @@ class NmpcNode(Node):
             causes.append(StopCause.OBSTACLES_LOST)
         if self.reference.kind == "stop":
             causes.append(StopCause.CMD_VEL_STALE)
-        if self.expiry.check(self.reference.timed_end, estimate.stamp_ns, estimate.x):
+        # a path paused by the loss resumes later (SafeStop.pause_ns): not judged meanwhile
+        if not self.watch.lost and self.expiry.check(self.reference.timed_end,
+                                                     estimate.stamp_ns, estimate.x):
             causes.append(StopCause.PATH_EXPIRED)
         return causes
 
@@ -309,6 +311,9 @@ class NmpcNode(Node):
                                      estimate.x, obstacles)
         if hold is not None:
             reference = hold
+        elif self.safe_stop.pause_ns:
+            self.reference.postpone(estimate.stamp_ns, self.safe_stop.pause_ns)
+            reference = self.reference.current(estimate.stamp_ns, estimate.x[:5])
         freshness = Freshness(False)
         if self.config.mode == "realtime":
             freshness = self.age.judge(estimate.stamp_ns, self.get_clock().now().nanoseconds,

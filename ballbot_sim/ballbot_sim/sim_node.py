@@ -67,12 +67,12 @@ from ballbot_msgs_py.resources import config_file
 from ballbot_msgs_py.scenario import load_scenario
 from ballbot_sim.errors import EXIT_SIM_ERROR, SimError
 from ballbot_sim.dynamics import BallbotModel
+from ballbot_sim.lockstep import LockstepGate, Verdict
 from ballbot_sim.robot_model import wheel_quaternion
 from ballbot_sim.sim_core import SimConfig, SimCore
 
 NODE_NAME = "sim_node"
 WARN_INTERVAL_S = 1.0
-STALE_NS = 1_000_000_000  # lockstep: a command older than this behind the awaited instant is bad
 _REASON_KEY = re.compile(r"\[.*\]|[-+]?\d[\d.e+-]*")  # a reason without its numbers and name lists
 
 
@@ -116,7 +116,7 @@ class SimNode(Node):
                       lambda msg, i=i: self._on_command(i, msg), STREAM)
             self._cmd_topics.append(self.resolve_topic_name(cmd_topic))
         self._lockstep = config.mode == "lockstep"
-        self._pending: list[np.ndarray | None] = [None] * n
+        self._gate = LockstepGate(n, int(round(config.resend_timeout * 1e9)))
         self._last_stamp = np.full(n, -1, dtype=np.int64)   # realtime: latest accepted stamp
         self._latest_u: list[np.ndarray | None] = [None] * n
         self._dropped = np.zeros(n, dtype=np.int64)
@@ -128,7 +128,6 @@ class SimNode(Node):
         self._done = False
         self._wall_start = 0.0
         self._wall_created = time.monotonic()
-        self._last_send_wall = 0.0
         self._rt_timer = None
         self._resend_timer = None
         self._start_timer = self.create_timer(0.05, self._try_start)
@@ -191,7 +190,7 @@ class SimNode(Node):
                             *self._wheel_transforms(odom.header.stamp, i)]))
         if t_ns > 0 and self.core.is_diagnostics_instant(t_ns):
             self._publish_diagnostics("running")
-        self._last_send_wall = time.monotonic()
+        self._gate.sent(time.monotonic_ns())
 
     def _advance_wheels(self, t_ns: int, states: np.ndarray) -> None:
         """Wheel speeds of ``states`` at ``t_ns``; angles integrated from the previous instant."""
@@ -258,21 +257,20 @@ class SimNode(Node):
 
     def _on_lockstep_command(self, i: int, stamp: int, u: np.ndarray) -> None:
         t_ns = self.core.t_ns
-        if self._running and (stamp > t_ns or stamp < t_ns - STALE_NS):
+        verdict = self._gate.offer(i, stamp, u, t_ns, self._running)
+        if verdict in (Verdict.FUTURE, Verdict.STALE):
             self._dropped[i] += 1  # nobody can answer a measurement not yet sent
             self._warn(f"{i}:stamp", f"dropped wheel_torque_cmd on {self._cmd_topics[i]}: stamp "
-                       f"{stamp} ns is {'in the future' if stamp > t_ns else 'stale'} (awaiting "
-                       f"{t_ns} ns)")
+                       f"{stamp} ns is {'in the future' if verdict is Verdict.FUTURE else 'stale'}"
+                       f" (awaiting {t_ns} ns)")
             return
-        if not self._running or stamp != t_ns or self._pending[i] is not None:
+        if verdict is Verdict.IGNORED:
             self._ignored[i] += 1  # a duplicate answer to a re-sent measurement
             return
-        self._pending[i] = u
-        if any(p is None for p in self._pending):
+        if verdict is not Verdict.COMPLETE:
             return
-        for j, p in enumerate(self._pending):
+        for j, p in enumerate(self._gate.take()):
             self.core.apply(j, p)
-        self._pending = [None] * self.core.n_robots
         times, states = self.core.advance_control_period()
         if not self.core.finite():
             self._fail(f"plant state became non-finite before t = {times[-1] / 1e9:g} s")
@@ -299,15 +297,15 @@ class SimNode(Node):
     def _check_resend(self) -> None:
         if not self._running or self._done:
             return
-        if time.monotonic() - self._last_send_wall < self.config.resend_timeout:
+        waiting = self._gate.resend_due(time.monotonic_ns())
+        if waiting is None:
             return
         t_ns = self.core.t_ns
         self._resends += 1
         self._clock_pub.publish(Clock(clock=cv.ns_to_stamp(t_ns)))
-        for i, pub in enumerate(self._meas_pubs):
-            if self._pending[i] is None:
-                pub.publish(cv.measurement_msg(t_ns, self.core.x[i, :5]))
-        self._last_send_wall = time.monotonic()
+        for i in waiting:
+            self._meas_pubs[i].publish(cv.measurement_msg(t_ns, self.core.x[i, :5]))
+        self._gate.sent(time.monotonic_ns())
         self._warn("resend", f"no command for t = {t_ns / 1e9:.3f} s within "
                    f"{self.config.resend_timeout:g} s; measurement re-sent ({self._resends} so far)")
 

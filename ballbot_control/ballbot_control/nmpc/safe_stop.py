@@ -164,7 +164,9 @@ class SafeStop:
     """The frozen brake-and-hold reference (see the module docstring).
 
     :meth:`update` at every control instant with the causes in force; it returns the reference
-    to track (None: no stop, use the active reference).
+    to track (None: no stop, use the active reference). When a stop caused only by the loss of
+    the obstacle picture ends, :attr:`pause_ns` is how long it lasted (else 0): the active path
+    resumes that much later than planned, from where it was when the stop began.
     """
 
     def __init__(self, config: SafeStopConfig = SafeStopConfig()):
@@ -172,6 +174,7 @@ class SafeStop:
         self.reference: BrakingReference | None = None
         self.causes: tuple[StopCause, ...] = ()
         self.since_ns: int | None = None
+        self.pause_ns = 0
 
     @property
     def active(self) -> bool:
@@ -204,7 +207,10 @@ class SafeStop:
             stand, :func:`final_positions`).
         """
         causes = tuple(dict.fromkeys(causes))
+        self.pause_ns = 0
         if not causes:
+            if self.causes == (StopCause.OBSTACLES_LOST,):
+                self.pause_ns = int(t_ns) - self.since_ns
             self.reference, self.causes, self.since_ns = None, (), None
             return None
         if self.reference is None:

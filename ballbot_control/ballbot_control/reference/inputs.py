@@ -245,6 +245,14 @@ class ReferenceInputs:
             self.node.get_logger().info(str(event))
         return source
 
+    def postpone(self, t_ns: int, delay_ns: int) -> None:
+        """Resume the active path or goal ``delay_ns`` later than planned (see
+        :meth:`ReferenceManager.postpone`); logs it."""
+        with self._lock:
+            event = self.manager.postpone(int(t_ns), int(delay_ns))
+        if event is not None:
+            self.node.get_logger().info(str(event))
+
     @property
     def kind(self) -> str:
         """Kind of the active reference: none, hold, path, goal, cmd_vel or stop."""

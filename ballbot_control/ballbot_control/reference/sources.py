@@ -247,6 +247,21 @@ class ReferenceManager:
     def _offer(self, pending: _Pending) -> None:
         self._pending = pending                     # the most recent input wins
 
+    def postpone(self, t_ns: int, delay_ns: int) -> ReferenceEvent | None:
+        """Shift the timing of the active path or goal ``delay_ns`` later (after a safe stop
+        that paused it), so it resumes from where it was when the stop began instead of
+        rushing to where it would be by now. Returns the event, or None if nothing is timed."""
+        if self.kind not in (PATH, GOAL) or delay_ns <= 0 or not isinstance(self.source,
+                                                                           TimedPath):
+            return None
+        delay = delay_ns / NS_PER_S
+        src = self.source
+        self.source = TimedPath(src.times + delay, src.points, src.yaw)
+        if self.timed_end is not None:
+            self.timed_end = (self.timed_end[0] + int(delay_ns), self.timed_end[1])
+        return ReferenceEvent(int(t_ns), self.kind, self.kind,
+                              f"resumed {delay:.3f} s later than planned (paused by a safe stop)")
+
     # ---- the control instant ------------------------------------------------------------------
     def current(self, t_ns: int, q_hat) -> tuple[object, list[ReferenceEvent]]:
         """The active reference at control instant ``t_ns`` given the estimate ``q_hat`` (>= 5,).
