@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-NS = 1_000_000_000
+from ballbot_msgs_py.stamps import NS_PER_S as NS
 
 
 @dataclass(frozen=True)

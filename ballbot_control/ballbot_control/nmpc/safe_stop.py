@@ -32,8 +32,7 @@ import numpy as np
 from ballbot_control.reference.trajectory import BrakingReference
 from ballbot_msgs_py.config import require
 from ballbot_msgs_py.obstacle_markers import ObstacleEstimate
-
-NS = 1_000_000_000
+from ballbot_msgs_py.stamps import NS_PER_S as NS
 
 
 class StopCause(enum.Enum):

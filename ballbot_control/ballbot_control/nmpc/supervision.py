@@ -28,7 +28,7 @@ import enum
 import math
 from dataclasses import dataclass
 
-NS = 1_000_000_000
+from ballbot_msgs_py.stamps import NS_PER_S as NS
 
 
 class GateAction(enum.Enum):
