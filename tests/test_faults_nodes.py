@@ -189,7 +189,9 @@ def test_obstacle_node_loss_stops_holds_and_resumes(probe, node_processes, tmp_p
     since = int(during[-1]["fallback_since_ns"])
     assert since - last_obstacle <= CTRL_NS + int(0.5 * NS), (since, last_obstacle)
     after = [d for d in diags if int(d.get("stamp_ns", "0")) > back]
-    assert after and after[-1].get("fallback") == "none", after[-1:]
+    assert after and after[-1].get("fallback") == "none", [
+        (int(d["stamp_ns"]) / NS, d.get("fallback"), d.get("fallback_reason"),
+         d.get("safe_stop")) for d in after]
     with p.lock:
         samples = list(p.truth)
     fig = stop_figures(samples, last_obstacle, back)

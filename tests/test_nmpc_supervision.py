@@ -267,16 +267,30 @@ def test_safe_stop_rests_clear_of_the_known_obstacles():
     assert np.allclose(s[1:, 0:2], ref.rest_position) and np.allclose(s[1:, 5:7], 0.0)
 
 
+def _x(px, py, vx=0.0, vy=0.0):
+    x = np.zeros(10)
+    x[0:2], x[5:7] = (px, py), (vx, vy)
+    return x
+
+
 def test_expired_path_judged_once_at_its_end():
-    exp = PathExpiry(tolerance=0.1)
+    exp = PathExpiry(tolerance=0.1, deceleration=0.5)
     end = (10 * NS, np.array([3.0, 3.0]))
-    assert not exp.check(end, 10 * NS, [0.0, 0.0])              # not past its end yet
-    assert exp.check(end, 10 * NS + T, [2.0, 2.0])              # late and far: expired
-    assert exp.check(end, 20 * NS, [3.0, 3.0])                  # the verdict stands
+    assert not exp.check(end, 10 * NS, _x(0.0, 0.0))             # not past its end yet
+    assert exp.check(end, 10 * NS + T, _x(2.0, 2.0))             # late and far: expired
+    assert exp.check(end, 20 * NS, _x(3.0, 3.0))                 # the verdict stands
     on_time = (30 * NS, np.array([4.0, 4.0]))
-    assert not exp.check(on_time, 30 * NS + T, [3.95, 4.0])     # arrived: just hold the end
-    assert not exp.check(on_time, 40 * NS, [0.0, 0.0])          # judged once
-    assert not exp.check(None, 50 * NS, [0.0, 0.0])
+    assert not exp.check(on_time, 30 * NS + T, _x(3.95, 4.0))    # arrived: just hold the end
+    assert not exp.check(on_time, 40 * NS, _x(0.0, 0.0))         # judged once
+    assert not exp.check(None, 50 * NS, _x(0.0, 0.0))
+
+
+def test_a_path_end_within_the_stopping_distance_is_held_not_expired():
+    end = (0, np.array([1.0, 0.0]))
+    # 0.5 m/s stops within 0.25 m: 0.4 m away is beyond 0.1 + 0.25, 0.3 m is not
+    assert PathExpiry(0.1, 0.5).check(end, T, _x(0.60, 0.0, 0.5))
+    assert not PathExpiry(0.1, 0.5).check(end, T, _x(0.70, 0.0, 0.5))
+    assert not PathExpiry(0.1, 0.5).check(end, T, _x(0.70, 0.0, 0.0, 0.5))   # any direction
 
 
 def test_safe_stop_config_errors_name_the_key():

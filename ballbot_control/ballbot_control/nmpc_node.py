@@ -180,7 +180,8 @@ class NmpcNode(Node):
             deceleration=config.reference.stop_deceleration,
             obstacle_margin=cfg.robot_radius + cfg.safety_margin,
             extrapolation_ns=int(round(cfg.horizon * NS))))
-        self.expiry = PathExpiry(self.safe_stop.config.arrival_tolerance)
+        self.expiry = PathExpiry(self.safe_stop.config.arrival_tolerance,
+                                 self.safe_stop.config.deceleration)
         self.report = FallbackReport()
         # wall clock: the lockstep obstacle wait times out even while sim time stands still,
         # and no timer callback rides on every /clock message

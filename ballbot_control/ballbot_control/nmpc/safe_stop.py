@@ -54,14 +54,15 @@ class SafeStopConfig:
     ``hold_clearance``: distance kept between the hold point and each obstacle's safety radius
     (radius + ``obstacle_margin``, the NMPC's robot radius plus safety margin);
     ``extrapolation_ns``: how long lost obstacles keep moving; ``arrival_tolerance``: a timed
-    path that ends with the robot closer than this to its last pose is simply held there.
+    path that ends with the robot closer than this (plus its stopping distance) to its last pose
+    is simply held there (:class:`PathExpiry`).
     """
 
     deceleration: float = 0.5
     hold_clearance: float = 0.1
     obstacle_margin: float = 0.02
     extrapolation_ns: int = 500_000_000
-    arrival_tolerance: float = 0.1
+    arrival_tolerance: float = 0.3
 
     def __post_init__(self):
         require(self.deceleration > 0.0, "stop_deceleration",
@@ -133,19 +134,22 @@ class PathExpiry:
     """Whether the active timed path has expired away from its end.
 
     Each timed path is judged once, at the first control instant past its last stamp: if the
-    robot is then farther than ``tolerance`` [m] from the last pose, the path has expired
-    (a safe stop, rather than a dash to a far end point); otherwise the path's end is simply
-    held. The verdict stands until another path (another end) is active.
+    robot is then farther from the last pose than ``tolerance`` [m] plus its stopping distance
+    at ``deceleration`` [m/s^2], the path has expired: a safe stop, rather than a dash to a far
+    end point. Otherwise the robot reaches the end while braking anyway, and the path's end is
+    simply held (a robot on time, or nearly). The verdict stands until another path (another
+    end) is active.
     """
 
-    def __init__(self, tolerance: float):
+    def __init__(self, tolerance: float, deceleration: float):
         self.tolerance = float(tolerance)
+        self.deceleration = float(deceleration)
         self._judged: tuple | None = None
         self.expired = False
 
-    def check(self, end, t_ns: int, position) -> bool:
+    def check(self, end, t_ns: int, x) -> bool:
         """``end``: (last stamp [ns], last pose (2,) [m]) of the active timed path, or None;
-        ``position`` (>= 2,) the estimate at control instant ``t_ns``."""
+        ``x`` (>= 7,) the estimate ``[x, y, ., ., ., vx, vy, ...]`` at control instant ``t_ns``."""
         if end is None:
             self._judged, self.expired = None, False
             return False
@@ -154,8 +158,11 @@ class PathExpiry:
             self.expired = False
             if t_ns <= key[0]:
                 return False
-            gap = np.asarray(key[1]) - np.asarray(position, dtype=float).reshape(-1)[:2]
-            self._judged, self.expired = key, float(np.hypot(*gap)) > self.tolerance
+            x = np.asarray(x, dtype=float).reshape(-1)
+            gap = float(np.hypot(key[1][0] - x[0], key[1][1] - x[1]))
+            reach = BrakingReference.stopping_distance(float(np.hypot(x[5], x[6])),
+                                                       self.deceleration)
+            self._judged, self.expired = key, gap > self.tolerance + reach
         return self.expired
 
 
