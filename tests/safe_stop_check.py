@@ -19,7 +19,7 @@ class StopFigures:
     """What a safe stop did, from ground truth. Times [s] of sim time, distances [m]."""
 
     t_cause: float            # the stop's cause (loss, stale command, expired path)
-    t_stop: float             # first instant the windowed speed is below the threshold
+    t_stop: float             # first instant the windowed speed stays below the threshold
     stop_delay: float         # t_stop - t_cause
     stop_point: np.ndarray    # (2,) position at t_stop
     hold_drift: float         # largest distance from stop_point over [t_stop, t_end_hold]
@@ -46,8 +46,12 @@ def windowed_speed(t: np.ndarray, v: np.ndarray, window: float) -> np.ndarray:
 
 
 def stop_figures(truth, t_cause_ns: int, t_end_hold_ns: int, threshold: float = 0.05,
-                 window: float = 0.5) -> StopFigures:
+                 window: float = 0.5, sustain: float = 0.5) -> StopFigures:
     """Figures of the stop caused at ``t_cause_ns`` and held until ``t_end_hold_ns``.
+
+    The robot has stopped at the first instant from which the windowed speed stays below
+    ``threshold`` for ``sustain`` s (a speed that only dips there while an overshoot turns
+    round is not a stop).
 
     ``truth``: ground-truth samples ``(stamp_ns, q (5,), q_dot (5,), ...)``.
     Raises AssertionError if the speed never falls below ``threshold`` before the hold ends.
@@ -59,9 +63,15 @@ def stop_figures(truth, t_cause_ns: int, t_end_hold_ns: int, threshold: float = 
     speed = windowed_speed(t, v, window)
     tc, te = t_cause_ns / NS, t_end_hold_ns / NS
     i_cause = int(np.searchsorted(t, tc))
-    below = np.nonzero((t >= tc) & (t <= te) & (speed < threshold))[0]
-    assert below.size, (f"speed never below {threshold} m/s between {tc:.2f} and {te:.2f} s: "
-                        f"min {np.nanmin(speed[(t >= tc) & (t <= te)]):.3f} m/s")
+    slow = (t >= tc) & (t <= te) & (speed < threshold)
+    # stopped: slow for ``sustain`` s on end (or to the end of the hold), not the turn-around
+    # of an overshoot
+    i_end = int(np.searchsorted(t, te, side="right")) - 1
+    ends = np.minimum(np.searchsorted(t, t + sustain, side="right") - 1, i_end)
+    below = np.nonzero([slow[i] and slow[i:j + 1].all() for i, j in enumerate(ends)])[0]
+    assert below.size, (f"speed never below {threshold} m/s for {sustain:g} s between "
+                        f"{tc:.2f} and {te:.2f} s: min "
+                        f"{np.nanmin(speed[(t >= tc) & (t <= te)]):.3f} m/s")
     i_stop = int(below[0])
     hold = (t >= t[i_stop]) & (t <= te)
     drift = np.hypot(*(q[hold, 0:2] - q[i_stop, 0:2]).T)

@@ -59,7 +59,7 @@ class SafeStopConfig:
     """
 
     deceleration: float = 0.5
-    hold_clearance: float = 0.1
+    hold_clearance: float = 0.05
     obstacle_margin: float = 0.02
     extrapolation_ns: int = 500_000_000
     arrival_tolerance: float = 0.3
