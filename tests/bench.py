@@ -17,7 +17,7 @@ from pathlib import Path
 
 from tests.ros_harness import isolate_environment
 
-AREAS = ("sim", "eso", "nmpc", "obstacles", "bag", "messaging", "closed_loop")
+AREAS = ("sim", "eso", "nmpc", "obstacles", "bag", "messaging", "closed_loop", "foxglove")
 
 
 def machine() -> dict:

@@ -168,6 +168,8 @@ def draw_trajectory(plt, ax, scenario, truth, ref, tracks, robot_radius, title) 
     movers = len(approaches)
     note = ""
     if movers:
+        ax.plot([], [], color="tab:red", lw=0.6, ls="--", marker=">", ms=3,
+                label="moving obstacles (track, end)")
         note = (f"  ({len(shown)} closest of {movers} movers at their closest approach; "
                 "label: id, instant, clearance)")
     ax.set_title(title + note, fontsize=8)
