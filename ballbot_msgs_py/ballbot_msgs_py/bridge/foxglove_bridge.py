@@ -3,8 +3,10 @@
     foxglove_bridge [--port 8765] [--host 127.0.0.1] [--poll-interval 1.0]
     ballbot run SCENARIO.yaml --foxglove [PORT]      (the orchestrator starts it)
 
-Built on ``foxglove-sdk`` (the maintained Python server of the protocol): one channel per ROS
-topic, schema encoding ``ros2msg`` with the complete concatenated definition (the text rosbag2
+Built on ``foxglove-sdk`` rather than the older ``foxglove-websocket``: the SDK is the
+maintained server (its Rust core sends from its own threads, so forwarding costs one call per
+message here), and its channels take any schema and message encoding, so raw CDR with
+``ros2msg`` schemas needs no conversion. One channel per ROS topic, schema encoding ``ros2msg`` with the complete concatenated definition (the text rosbag2
 stores in bags, :func:`ballbot_msgs_py.bag.msg_definitions.message_definition`), message
 encoding ``cdr``. Messages are forwarded as the raw CDR bytes the middleware delivered
 (``raw=True``): nothing is deserialized or re-serialized.
