@@ -19,8 +19,9 @@ nmpc_node:
     max_future: 1.0             # s; estimates/obstacles stamped further past /clock are dropped
     frame_id: odom              # frame of the predicted path
     nmpc:
-      horizon: 0.5              # s, Table 1's prediction horizon T
-      step: 0.05                # s, shooting interval (N = horizon / step = 10)
+      horizon: 1.0              # s, prediction horizon T (Table 1: 0.5 s; 1.0 s measured
+                                # needed to brake within the speed limit, docs/SAFETY.md)
+      step: 0.1                 # s, shooting interval (N = horizon / step = 10)
       solver: sqp_rti           # sqp_rti (real-time iterations) | ipopt (the reference)
       qp_solver: hpipm          # QP of the RTI: hpipm (stage-wise, fastest measured) | piqp | osqp | qpoases | ...
       sqp_iterations: 1         # Gauss-Newton SQP iterations per control step
@@ -32,6 +33,7 @@ nmpc_node:
       weights_u: [0.1, 0.1, 0.1]                # input effort (Table 1 gives none)
       torque_limit: 5.0         # N m per wheel (below the sim's 10 N m saturation)
       tilt_limit_deg: 15.0      # |phi_x|, |phi_y| over the horizon
+      speed_limit: 1.0          # m/s, ball speed over the horizon (soft rows; inscribed octagon)
       use_cbf: true             # ablation: false removes the CBF constraints
       use_disturbance_compensation: true   # ablation: false ignores the ESO's d_hat
       cbf_lambda: 10.0          # 1/s, Table 1; gamma = 1 - exp(-lambda step)

@@ -42,6 +42,7 @@ import numpy as np
 from ballbot_control.nmpc import cbf
 from ballbot_control.nmpc.fallback import Fallback, discrete_linearization, dlqr
 from ballbot_control.nmpc.solvers import SOLVERS, OcpProblem, make_solver
+from ballbot_control.reference.governor import govern
 from ballbot_msgs_py.config import require
 from ballbot_sim.dynamics import N_Q, N_U, N_X
 from ballbot_msgs_py.param_specs import ParamDoc, describe
@@ -53,8 +54,8 @@ QP_SOLVERS = ("osqp", "qpoases", "hpipm", "qrqp", "daqp", "piqp", "proxqp")
 class NmpcConfig:
     """NMPC settings. Times in s, torques in N m, angles in deg, distances in m."""
 
-    horizon: float = 0.5
-    step: float = 0.05
+    horizon: float = 1.0
+    step: float = 0.1
     control_period: float = 0.02
     solver: str = "sqp_rti"
     qp_solver: str = "hpipm"
@@ -68,6 +69,9 @@ class NmpcConfig:
     weights_u: tuple[float, float, float] = (0.1, 0.1, 0.1)
     torque_limit: float = 5.0
     tilt_limit_deg: float = 15.0
+    #: m/s; the ball speed over the horizon stays within it (soft rows, see solvers.soft_rows);
+    #: None removes the rows
+    speed_limit: float | None = 1.0
     use_cbf: bool = True
     use_disturbance_compensation: bool = True
     cbf_lambda: float = 10.0
@@ -80,7 +84,13 @@ class NmpcConfig:
     slack_weight_l2: float = 1.0e4
     tilt_slack_weight_l1: float = 1.0e3
     tilt_slack_weight_l2: float = 1.0e5
+    #: speed slack penalty: per (m/s) and per (m/s)^2 of excess, each stage
+    speed_slack_weight_l1: float = 1.0e3
+    speed_slack_weight_l2: float = 1.0e5
     time_budget: float | None = None
+    #: the reference governor (reference/governor.py): a goal inside an obstacle is replaced by
+    #: a stop point this far [m] outside the obstacle's safety radius; None disables it
+    stop_distance: float | None = 0.1
 
     def __post_init__(self):
         require(self.horizon > 0.0, "horizon", f"must be > 0 s, got {self.horizon}")
@@ -106,6 +116,8 @@ class NmpcConfig:
         require(self.torque_limit > 0.0, "torque_limit", f"must be > 0, got {self.torque_limit}")
         require(0.0 < self.tilt_limit_deg < 90.0, "tilt_limit_deg",
                 f"must be in (0, 90), got {self.tilt_limit_deg}")
+        require(self.speed_limit is None or self.speed_limit > 0.0, "speed_limit",
+                f"must be > 0 m/s or null, got {self.speed_limit}")
         require(self.cbf_lambda > 0.0, "cbf_lambda", f"must be > 0, got {self.cbf_lambda}")
         require(self.robot_radius >= 0.0, "robot_radius", f"must be >= 0, got {self.robot_radius}")
         require(self.safety_margin >= 0.0, "safety_margin",
@@ -116,6 +128,10 @@ class NmpcConfig:
                 "slack weights must be >= 0 (l1) and > 0 (l2)")
         require(self.tilt_slack_weight_l1 >= 0.0 and self.tilt_slack_weight_l2 > 0.0,
                 "tilt_slack_weight_l2", "tilt slack weights must be >= 0 (l1) and > 0 (l2)")
+        require(self.speed_slack_weight_l1 >= 0.0 and self.speed_slack_weight_l2 > 0.0,
+                "speed_slack_weight_l2", "speed slack weights must be >= 0 (l1) and > 0 (l2)")
+        require(self.stop_distance is None or self.stop_distance >= 0.0, "stop_distance",
+                f"must be >= 0 m or null, got {self.stop_distance}")
         require(self.time_budget is None or self.time_budget >= 0.0, "time_budget",
                 f"must be >= 0 s or null, got {self.time_budget}")
 
@@ -212,6 +228,8 @@ class NmpcResult:
         Fallbacks used so far (all kinds).
     obstacle_ids : tuple of int
         Ids in the slots.
+    reference_blocked : int
+        Reference samples the governor moved out of an obstacle on the goal (0: none).
     """
 
     u: np.ndarray
@@ -227,6 +245,7 @@ class NmpcResult:
     fallback: str
     fallback_count: int
     obstacle_ids: tuple = ()
+    reference_blocked: int = 0
 
 
 class Nmpc:
@@ -264,7 +283,8 @@ class Nmpc:
         start took longer than a control period and missed the first deadline).
         """
         pr = self.problem
-        slots = self._relevant(np.zeros(N_X), (), 0).slots if self.n_slots else np.zeros(0)
+        slots = (self._relevant(np.zeros(N_X), cbf.obstacle_arrays((), 0)).slots
+                 if self.n_slots else np.zeros(0))
         p = pr.pack(np.zeros(N_X), np.zeros(N_Q), np.zeros((pr.n + 1, N_X)), slots)
         try:
             w, ok, _, _ = self.solver.solve(np.zeros(pr.nw), p, True)
@@ -343,7 +363,11 @@ class Nmpc:
             t_ns += int(round(delay * 1e9))
         times = t_ns * 1e-9 + pr.dt * np.arange(pr.n + 1)
         x_ref = np.asarray(reference.sample(times), dtype=float).reshape(pr.n + 1, N_X)
-        rel = self._relevant(x0, obstacles, t_ns)
+        arrays = cbf.obstacle_arrays(obstacles, t_ns)
+        blocked = 0
+        if cfg.stop_distance is not None and arrays[0].shape[0]:
+            x_ref, blocked = self._govern(reference, x_ref, x0, arrays)
+        rel = self._relevant(x0, arrays)
         p = pr.pack(x0, d_hat, x_ref, rel.slots if self.n_slots else np.zeros(0))
         w0, first = self._initial_guess(x0, t_ns)
         try:
@@ -360,10 +384,10 @@ class Nmpc:
             inputs = pr.inputs(w)
             self.fallback.accept(inputs, t_ns)
             return self._result(self.fallback.clip(inputs[0]), w, status, True, iters,
-                                solve_time, rel, "none")
+                                solve_time, rel, "none", blocked)
         u, kind = self.fallback.command(x0, t_ns)   # a failed solve keeps the old warm start
         return self._result(u, w if ok else None, status + (" (late)" if late else ""), False,
-                            iters, solve_time, rel, kind)
+                            iters, solve_time, rel, kind, blocked)
 
     def fallback_step(self, estimate: StateEstimate, status: str) -> NmpcResult:
         """No solve (e.g. a stale real-time estimate): the LQR on the estimate, counted.
@@ -375,17 +399,29 @@ class Nmpc:
         self.fallback.count_lqr += 1
         return self._result(self.fallback.lqr(x0), None, status, False, 0, 0.0, None, "lqr")
 
-    def _relevant(self, x0, obstacles, t_ns) -> cbf.Relevant:
+    def _govern(self, reference, x_ref, x0, arrays) -> tuple[np.ndarray, int]:
+        """The governed reference (see :mod:`ballbot_control.reference.governor`)."""
+        cfg, pr = self.config, self.problem
+        end = getattr(reference, "end_time", None)
+        goal = (np.asarray(reference.sample(np.array([end])), dtype=float).reshape(-1)[0:2]
+                if end is not None else x_ref[-1, 0:2])
+        c, v, r, _ = arrays
+        out = govern(x_ref, pr.dt * np.arange(pr.n + 1), goal, x0[0:2], c, v,
+                     r + cfg.robot_radius + cfg.safety_margin, cfg.stop_distance)
+        return out.x_ref, out.blocked
+
+    def _relevant(self, x0, arrays) -> cbf.Relevant:
         cfg = self.config
         if not self.n_slots:
             return cbf.Relevant(np.zeros(0), [], 0, 0)
-        c, v, r, ids = cbf.obstacle_arrays(obstacles, t_ns)
+        c, v, r, ids = arrays
         return cbf.select_relevant(x0[0:2], float(np.hypot(x0[5], x0[6])), c, v, r, ids,
                                    self.n_slots, cfg.horizon,
                                    cfg.robot_radius + cfg.safety_margin,
                                    cfg.reach_speed, cfg.relevance_margin)
 
-    def _result(self, u, w, status, success, iters, solve_time, rel, kind) -> NmpcResult:
+    def _result(self, u, w, status, success, iters, solve_time, rel, kind,
+                blocked: int = 0) -> NmpcResult:
         pr = self.problem
         if w is None:
             states = np.full((pr.n + 1, N_X), np.nan)
@@ -406,4 +442,4 @@ class Nmpc:
             success=success, iterations=int(iters), solve_time=float(solve_time),
             slack_max=slack, min_h=min_h, active_obstacles=rel.count if rel else 0,
             fallback=kind, fallback_count=self.fallback.count,
-            obstacle_ids=tuple(rel.ids) if rel else ())
+            obstacle_ids=tuple(rel.ids) if rel else (), reference_blocked=int(blocked))

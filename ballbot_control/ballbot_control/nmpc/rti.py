@@ -142,7 +142,7 @@ class DenseLayout(QpLayout):
         g = [xs[0] - x0, (xs[1:] - x_next.T).ravel()]
         if m:
             g.append((np.asarray(c).T + w[pr.i_s]).ravel())
-        g.append(pr.tilt_values(w))
+        g.append(pr.soft_values(w))
         g = np.concatenate(g)
         return self.grad(w, p), pr.lbg - g, pr.ubg - g, pr.lbw - w, pr.ubw - w
 
@@ -181,14 +181,17 @@ class DenseLayout(QpLayout):
             rows.append(r0 + np.arange(m))
             cols.append(pr.i_s[k])
         t0 = c0 + m * n
-        for k in range(n):                                   # soft tilt rows of x_{k+1}
-            r0 = t0 + 4 * k
-            for j, angle in enumerate((2, 2, 3, 3)):
-                rows.append(np.array([r0 + j, r0 + j]))
-                cols.append(np.array([pr.ix[k + 1, angle], pr.i_t[k]]))
+        n_soft = pr.n_soft
+        for k in range(n):                                   # soft rows of x_{k+1}
+            r0 = t0 + n_soft * k
+            for j in range(n_soft):
+                nz = np.flatnonzero(pr.soft_coef[j])
+                nzs = np.flatnonzero(pr.soft_slack_coef[j])
+                rows.append(np.full(nz.size + nzs.size, r0 + j))
+                cols.append(np.concatenate([pr.ix[k + 1, nz], pr.i_t[k, nzs]]))
         r = np.concatenate(rows).astype(np.int64)
         c = np.concatenate(cols).astype(np.int64)
-        n_g = t0 + 4 * n
+        n_g = t0 + n_soft * n
         order = np.lexsort((r, c))                            # column-major (CSC) order
         col_counts = np.bincount(c, minlength=pr.nw)
         colind = np.concatenate([[0], np.cumsum(col_counts)]).astype(np.int64)
@@ -211,7 +214,10 @@ class DenseLayout(QpLayout):
         for k in range(n):
             parts += [casadi.vec(cx[:, N_X * k:N_X * (k + 1)].T),
                       casadi.vec(cu[:, N_U * k:N_U * (k + 1)].T), casadi.DM.ones(m)]
-        parts.append(casadi.DM(np.tile([1.0, -1.0, 1.0, 1.0, 1.0, -1.0, 1.0, 1.0], n)))
+        pr = self.problem
+        soft = np.concatenate([np.append(c[np.flatnonzero(c)], sc[np.flatnonzero(sc)])
+                               for c, sc in zip(pr.soft_coef, pr.soft_slack_coef)])
+        parts.append(casadi.DM(np.tile(soft, n)))
         vals = casadi.vertcat(*parts)
         return vals[self.perm.tolist()]
 

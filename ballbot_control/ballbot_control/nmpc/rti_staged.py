@@ -5,7 +5,7 @@ drives either layout); only the QP is laid out the way CasADi's ``hpipm`` (and `
 conic interfaces require (their docs):
 
 * variables ``[x_0, v_0, x_1, v_1, ..., x_N]`` with ``v_k = (u_k, s_k, t_k)``: torques, CBF
-  slacks and the tilt slack of stage k;
+  slacks and the soft-row slacks (tilt, speed) of stage k;
 * rows ``[gap_0, con_0, gap_1, con_1, ...]``: ``gap_k = A_k dx_k + B_k du_k - dx_{k+1}`` and
   ``con_k`` the CBF rows of stage k followed by the four soft tilt rows of ``x_{k+1}``;
 * ``x_0`` is fixed by equal simple bounds instead of the ten ``x_0 - x0`` rows.
@@ -28,8 +28,6 @@ import numpy as np
 
 from ballbot_control.nmpc.rti import N_U, N_X, QpLayout
 
-#: the (angle index, slack sign) of the four tilt rows per stage, as in OcpProblem.tilt_rows
-TILT_ROWS = ((2, -1.0), (2, 1.0), (3, -1.0), (3, 1.0))
 
 
 class StageWiseLayout(QpLayout):
@@ -39,10 +37,10 @@ class StageWiseLayout(QpLayout):
 
     def _build_pattern(self) -> None:
         pr, n, m = self.problem, self.n, self.m
-        nv = N_U + m + 1
+        nv = N_U + m + pr.i_t.shape[1]
         order = []
         for k in range(n):
-            order += [pr.ix[k], pr.iu[k], pr.i_s[k], pr.i_t[k:k + 1]]
+            order += [pr.ix[k], pr.iu[k], pr.i_s[k], pr.i_t[k]]
         order.append(pr.ix[n])
         self.var_order = np.concatenate(order).astype(np.int64)
         self.var_pos = np.empty_like(self.var_order)
@@ -68,16 +66,17 @@ class StageWiseLayout(QpLayout):
             block(r1, ucol(k), m)
             rows.append(r1 + np.arange(m))
             cols.append(self.var_pos[pr.i_s[k]])
-            r2 = r1 + m                                   # A_k[phi] dx_k + B_k[phi] du_k +/- dt_k
-            for j in range(len(TILT_ROWS)):
+            r2 = r1 + m                                   # coef (A_k dx_k + B_k du_k) +/- dt_k
+            for j in range(pr.n_soft):
                 block(r2 + j, xcol(k), 1)
                 block(r2 + j, ucol(k), 1)
-                rows.append(np.array([r2 + j]))
-                cols.append(self.var_pos[pr.i_t[k:k + 1]])
+                nzs = np.flatnonzero(pr.soft_slack_coef[j])
+                rows.append(np.full(nzs.size, r2 + j))
+                cols.append(self.var_pos[pr.i_t[k, nzs]])
             self.gap_rows.append(gap)
             self.cbf_rows_qp.append(r1 + np.arange(m))
-            self.tilt_rows_qp.append(r2 + np.arange(len(TILT_ROWS)))
-            r0 = r2 + len(TILT_ROWS)
+            self.tilt_rows_qp.append(r2 + np.arange(pr.n_soft))
+            r0 = r2 + pr.n_soft
         r = np.concatenate(rows).astype(np.int64)
         c = np.concatenate(cols).astype(np.int64)
         csc = np.lexsort((r, c))
@@ -90,7 +89,7 @@ class StageWiseLayout(QpLayout):
         self.cbf_rows_qp = np.concatenate(self.cbf_rows_qp).astype(np.int64)
         self.tilt_rows_qp = np.concatenate(self.tilt_rows_qp)
         self.structure = {"N": n, "nx": [N_X] * (n + 1), "nu": [nv] * n + [0],
-                          "ng": [m + len(TILT_ROWS)] * n + [0]}
+                          "ng": [m + pr.n_soft] * n + [0]}
 
     def _values(self, a_d, b_d, cx, cu, lib):
         n, m = self.n, self.m
@@ -101,8 +100,11 @@ class StageWiseLayout(QpLayout):
             parts += [casadi.vec(a_k.T), casadi.vec(b_k.T), -casadi.DM.ones(N_X)]
             parts += [casadi.vec(cx[:, N_X * k:N_X * (k + 1)].T),
                       casadi.vec(cu[:, N_U * k:N_U * (k + 1)].T), casadi.DM.ones(m)]
-            for angle, sign in TILT_ROWS:
-                parts += [a_k[angle, :].T, b_k[angle, :].T, casadi.DM([sign])]
+            coef = casadi.DM(self.problem.soft_coef)
+            soft_a, soft_b = coef @ a_k, coef @ b_k
+            for j, slack_coef in enumerate(self.problem.soft_slack_coef):
+                parts += [soft_a[j, :].T, soft_b[j, :].T,
+                          casadi.DM(slack_coef[np.flatnonzero(slack_coef)])]
         return casadi.vertcat(*parts)[self.perm.tolist()]
 
     def _hessian(self) -> casadi.DM:
@@ -119,10 +121,11 @@ class StageWiseLayout(QpLayout):
             cbf_val = (np.asarray(c).T + w[pr.i_s]).ravel()        # (N m,), stage-major
             lba[self.cbf_rows_qp] = -cbf_val
             uba[self.cbf_rows_qp] = np.inf
-        tilt_val = pr.tilt_values(w).reshape(n, 4)
-        shift = gap[:, [a for a, _ in TILT_ROWS]]                  # dx_{k+1} = ... - gap_k
-        lba[self.tilt_rows_qp] = (pr.tilt_lb.reshape(n, 4) - tilt_val + shift).ravel()
-        uba[self.tilt_rows_qp] = (pr.tilt_ub.reshape(n, 4) - tilt_val + shift).ravel()
+        r = pr.n_soft
+        soft_val = pr.soft_values(w).reshape(n, r)
+        shift = gap @ pr.soft_coef.T                               # dx_{k+1} = ... - gap_k
+        lba[self.tilt_rows_qp] = (pr.soft_lb.reshape(n, r) - soft_val + shift).ravel()
+        uba[self.tilt_rows_qp] = (pr.soft_ub.reshape(n, r) - soft_val + shift).ravel()
         vo = self.var_order
         lbx = (pr.lbw - w)[vo]
         ubx = (pr.ubw - w)[vo]

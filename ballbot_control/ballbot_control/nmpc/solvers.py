@@ -16,10 +16,11 @@ vector of fixed size ``p = [x_0 (10), d_hat (5), X_ref (10 x (N+1)), slots (5 M)
 * CBF: per stage and slot, ``h(F(x_k, u_k), t_{k+1}) - (1 - gamma) h(x_k, t_k) + s_{k,i} >= 0``
   (:mod:`ballbot_control.nmpc.cbf`), ``s >= 0``.
 * Bounds: ``|u| <= torque_limit`` (hard). Tilt: ``|phi_x|, |phi_y| <= tilt_limit + s_tilt,k``
-  for ``x_1 .. x_N`` with one slack ``s_tilt,k >= 0`` per stage, weighted by
-  ``tilt_slack_weight_l1 / _l2``: soft, so that a state at k = 0 beyond the limit (or one the
+  and speed: the ball velocity inside an octagon inscribed in ``|v| <= speed_limit``
+  (:func:`soft_rows`), for ``x_1 .. x_N`` with one slack ``s_tilt,k >= 0`` per stage, weighted by
+  ``tilt_slack_weight_l1 / _l2``: soft, so that a state at k = 0 beyond a limit (or one the
   torque bounds cannot bring back in one step) never makes the problem infeasible. Stage 0 is
-  the estimate itself and carries no tilt constraint.
+  the estimate itself and carries no such row.
 
 The stage function (RK4 step plus CBF residuals) is one SX function mapped over the horizon, so
 derivatives stay small and the generated C code loops over stages.
@@ -45,6 +46,51 @@ import numpy as np
 
 from ballbot_control.nmpc import cbf
 from ballbot_sim.dynamics import N_Q, N_U, N_X
+
+
+#: unit directions of the speed octagon's rows (ball velocity x_dot, y_dot)
+SPEED_DIRECTIONS = ((1.0, 0.0), (0.0, 1.0), (np.sqrt(0.5), np.sqrt(0.5)),
+                    (np.sqrt(0.5), -np.sqrt(0.5)))
+
+
+def soft_rows(cfg) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The soft state rows of one stage: ``lb <= coef x_{k+1} + sign s_k <= ub``.
+
+    Four tilt rows (``phi_x - s <= tilt``, ``phi_x + s >= -tilt``, likewise ``phi_y``), then eight
+    speed rows: the ball velocity's component along each of :data:`SPEED_DIRECTIONS` within
+    ``+/- speed_limit cos(22.5 deg)``, an octagon inscribed in the circle of radius
+    ``speed_limit`` [m/s], so every speed the rows admit is within the limit. All rows of a
+    stage use its slacks: the tilt rows ``s_k,0`` [rad], the speed rows ``s_k,1`` [m/s] (its own,
+    so that a speed excess never buys tilt), both weighted by ``tilt_slack_weight_*``.
+
+    Returns
+    -------
+    coef : (R, 10) array
+    slack_coef : (R, S) array
+        The slacks' coefficients (+1 or -1 on the row's slack), S = 1 or 2 slacks per stage.
+    lb, ub : (R,) arrays
+    """
+    tilt = np.radians(cfg.tilt_limit_deg)
+    n_slack = 1 if cfg.speed_limit is None else 2
+    rows, slack_rows, lbs, ubs = [], [], [], []
+
+    def pair(coef, bound, slack):
+        rows.extend([coef, coef])
+        for sign in (-1.0, 1.0):
+            slack_rows.append(np.zeros(n_slack))
+            slack_rows[-1][slack] = sign
+        lbs.extend([-np.inf, -bound])
+        ubs.extend([bound, np.inf])
+
+    for angle in (2, 3):
+        pair(np.eye(N_X)[angle], tilt, 0)
+    if cfg.speed_limit is not None:
+        v_face = cfg.speed_limit * np.cos(np.pi / 8.0)
+        for dx, dy in SPEED_DIRECTIONS:
+            coef = np.zeros(N_X)
+            coef[5], coef[6] = dx, dy
+            pair(coef, v_face, 1)
+    return np.array(rows), np.array(slack_rows), np.array(lbs), np.array(ubs)
 
 
 class OcpProblem:
@@ -96,18 +142,20 @@ class OcpProblem:
                                      [x_next, cbf_out])
 
         # ---- decision variables and parameters --------------------------------------------
-        nw = N_X * (n + 1) + N_U * n + n_slots * n + n
+        self.soft_coef, self.soft_slack_coef, soft_lb, soft_ub = soft_rows(cfg)
+        self.n_soft, n_ss = self.soft_slack_coef.shape
+        nw = N_X * (n + 1) + N_U * n + n_slots * n + n_ss * n
         w = casadi.MX.sym("w", nw)
         p = casadi.MX.sym("p", N_X + N_Q + N_X * (n + 1) + cbf.SLOT_SIZE * n_slots)
         self.ix = np.arange(N_X * (n + 1)).reshape(n + 1, N_X)
         self.iu = N_X * (n + 1) + np.arange(N_U * n).reshape(n, N_U)
         self.i_s = N_X * (n + 1) + N_U * n + np.arange(n_slots * n).reshape(n, n_slots)
-        self.i_t = N_X * (n + 1) + N_U * n + n_slots * n + np.arange(n)
+        self.i_t = N_X * (n + 1) + N_U * n + n_slots * n + np.arange(n_ss * n).reshape(n, n_ss)
         self.nw, self.np_ = nw, p.shape[0]
         X = casadi.reshape(w[:N_X * (n + 1)], N_X, n + 1)
         U = casadi.reshape(w[N_X * (n + 1):N_X * (n + 1) + N_U * n], N_U, n)
-        S = casadi.reshape(w[N_X * (n + 1) + N_U * n:nw - n], n_slots, n)
-        ST = w[nw - n:]
+        S = casadi.reshape(w[N_X * (n + 1) + N_U * n:nw - n_ss * n], n_slots, n)
+        ST = casadi.reshape(w[nw - n_ss * n:], n_ss, n)
         x0 = p[0:N_X]
         d = p[N_X:N_X + N_Q]
         o = N_X + N_Q
@@ -120,15 +168,15 @@ class OcpProblem:
         g_parts = [X[:, 0] - x0, casadi.vec(X[:, 1:] - x_next_all)]
         if n_slots:
             g_parts.append(casadi.vec(cbf_all + S))
-        tilt = np.radians(cfg.tilt_limit_deg)
-        # per stage k = 1..N: phi_x - s, phi_x + s, phi_y - s, phi_y + s (see tilt_rows)
-        g_parts.append(casadi.vec(self.tilt_rows(X[2:4, 1:], ST.T)))
+        # per stage k = 1..N the soft rows of x_{k+1}: tilt, then speed (see soft_rows)
+        g_parts.append(casadi.vec(casadi.mtimes(casadi.DM(self.soft_coef), X[:, 1:])
+                                  + casadi.mtimes(casadi.DM(self.soft_slack_coef), ST)))
         g = casadi.vertcat(*g_parts)
         n_eq = N_X * (n + 1)
-        self.tilt_lb = np.tile([-np.inf, -tilt, -np.inf, -tilt], n)
-        self.tilt_ub = np.tile([tilt, np.inf, tilt, np.inf], n)
-        self.lbg = np.concatenate([np.zeros(n_eq), np.zeros(n_slots * n), self.tilt_lb])
-        self.ubg = np.concatenate([np.zeros(n_eq), np.full(n_slots * n, np.inf), self.tilt_ub])
+        self.soft_lb = np.tile(soft_lb, n)
+        self.soft_ub = np.tile(soft_ub, n)
+        self.lbg = np.concatenate([np.zeros(n_eq), np.zeros(n_slots * n), self.soft_lb])
+        self.ubg = np.concatenate([np.zeros(n_eq), np.full(n_slots * n, np.inf), self.soft_ub])
 
         # ---- cost ------------------------------------------------------------------------
         wq = np.concatenate([cfg.weights_q, cfg.weights_qdot])
@@ -141,8 +189,11 @@ class OcpProblem:
         if n_slots:
             cost += cfg.slack_weight_l1 * casadi.sum1(casadi.vec(S))
             cost += cfg.slack_weight_l2 * casadi.sumsqr(S)
-        cost += cfg.tilt_slack_weight_l1 * casadi.sum1(ST)
-        cost += cfg.tilt_slack_weight_l2 * casadi.sumsqr(ST)
+        cost += cfg.tilt_slack_weight_l1 * casadi.sum2(ST[0, :])
+        cost += cfg.tilt_slack_weight_l2 * casadi.sumsqr(ST[0, :])
+        if n_ss > 1:
+            cost += cfg.speed_slack_weight_l1 * casadi.sum2(ST[1, :])
+            cost += cfg.speed_slack_weight_l2 * casadi.sumsqr(ST[1, :])
 
         # ---- simple bounds ---------------------------------------------------------------
         lbw = np.full(nw, -np.inf)
@@ -159,27 +210,22 @@ class OcpProblem:
         hess = casadi.hessian(cost, w)[0]
         self.hessian = casadi.Function("nmpc_hess", [w, p], [hess])(np.zeros(nw), np.zeros(self.np_))
 
-    @staticmethod
-    def tilt_rows(phi, s_tilt):
-        """Soft tilt rows (4, N): ``phi (2, N)`` of ``x_1..x_N`` and slacks ``s_tilt (1, N)``.
-
-        Rows per stage: ``phi_x - s <= tilt``, ``phi_x + s >= -tilt``, likewise ``phi_y``.
-        Works on CasADi and (with ``np.vstack``-compatible arrays) numpy inputs.
-        """
-        return casadi.vertcat(phi[0, :] - s_tilt, phi[0, :] + s_tilt,
-                              phi[1, :] - s_tilt, phi[1, :] + s_tilt)
-
-    def tilt_values(self, w) -> np.ndarray:
-        """Numeric soft-tilt rows (4 N,) in the order of ``g``."""
+    def soft_values(self, w) -> np.ndarray:
+        """Numeric soft rows (R N,) in the order of ``g``: ``coef x_{k+1} + slack_coef s_k``."""
         w = np.asarray(w)
-        phi = w[self.ix[1:, 2:4]]            # (N, 2)
-        s = w[self.i_t]
-        return np.stack([phi[:, 0] - s, phi[:, 0] + s, phi[:, 1] - s, phi[:, 1] + s],
-                        axis=1).ravel()
+        x_next = w[self.ix[1:]]              # (N, 10)
+        s = w[self.i_t]                      # (N, S)
+        return (x_next @ self.soft_coef.T + s @ self.soft_slack_coef.T).ravel()
 
     def tilt_slacks(self, w) -> np.ndarray:
         """Tilt slacks (N,) [rad]."""
-        return np.asarray(w)[self.i_t]
+        return np.asarray(w)[self.i_t[:, 0]]
+
+    def speed_slacks(self, w) -> np.ndarray:
+        """Speed slacks (N,) [m/s] (zeros without a speed limit)."""
+        if self.i_t.shape[1] < 2:
+            return np.zeros(self.n)
+        return np.asarray(w)[self.i_t[:, 1]]
 
     def pack(self, x0, d_hat, x_ref, slots) -> np.ndarray:
         """Parameter vector from the estimate (10,), d_hat (5,), X_ref (N+1, 10) and slots."""

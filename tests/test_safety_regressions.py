@@ -1,0 +1,116 @@
+"""Safety regressions: one hand-written scenario per failure class, through ``orchestrate.py run``.
+
+Each run is lockstep (bit-for-bit reproducible) and recorded; every check is computed here from the
+bag's ground truth against the scenario file's analytic obstacles (``position + velocity t``),
+not from the controller's own figures:
+
+* clearance ``|p - O_i(t)| - r_i - robot_radius >= 0`` at every ground-truth sample (100 Hz);
+* tilt ``sqrt(phi_x^2 + phi_y^2) <= 20 deg``;
+* ball speed ``<= speed_limit + 0.05 m/s`` (the limit is a soft constraint on the controller's
+  model; 0.05 m/s covers the plant-model error and the inter-sample motion, measured excess
+  below that, docs/SAFETY.md);
+* blocked goal: the robot stops within 0.3 m of the blocking disc's boundary, its speed is below
+  0.05 m/s from 3 s after it got there to the end, and it does not orbit the disc.
+
+The causes each scenario reproduces are in docs/SAFETY.md.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from ballbot_msgs_py.analysis.run_data import read_run
+from ballbot_msgs_py.scenario import load_scenario
+from tests.ros_harness import REPO
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+SCENARIOS = REPO / "config" / "scenarios"
+MISMATCH = REPO / "config" / "params" / "plant_mismatch_20.yaml"
+SPEED_LIMIT = 1.0          # m/s, NmpcConfig.speed_limit's default
+SPEED_TOLERANCE = 0.05     # m/s
+TILT_LIMIT_DEG = 20.0
+
+
+def _run(tmp_path, name: str, *flags: str):
+    out = tmp_path / name
+    cmd = [sys.executable, str(REPO / "orchestrate.py"), "run", str(SCENARIOS / f"{name}.yaml"),
+           "--out", str(out), "--bag", str(out / "bag"), "--quiet", *flags]
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
+    assert res.returncode == 0, res.stdout + res.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "completed" and summary["mode"] == "lockstep"
+    truth = read_run(out / "bag").truth[""]
+    scenario = load_scenario(SCENARIOS / f"{name}.yaml")
+    t = truth.stamps * 1e-9
+    return scenario, t, truth.position, truth.velocity
+
+
+def _clearances(scenario, t, q) -> np.ndarray:
+    """(K, M) surface gaps [m] to the analytic obstacles, robot radius included."""
+    c, v, r = scenario.obstacle_arrays()
+    centres = c[None, :, :] + v[None, :, :] * t[:, None, None]
+    gap = np.hypot(q[:, None, 0] - centres[..., 0], q[:, None, 1] - centres[..., 1])
+    return gap - r[None, :] - scenario.robot_radius
+
+
+def _assert_safe(scenario, t, q, qd, duration: float) -> None:
+    assert t[-1] >= duration - 0.05, f"the run ended at {t[-1]:.2f} s"
+    clearance = _clearances(scenario, t, q)
+    worst = np.unravel_index(np.argmin(clearance), clearance.shape)
+    assert clearance.min() >= 0.0, (
+        f"collision: clearance {clearance.min():.4f} m with obstacle {worst[1]} at "
+        f"t = {t[worst[0]]:.2f} s")
+    tilt = np.degrees(np.hypot(q[:, 2], q[:, 3]))
+    assert tilt.max() <= TILT_LIMIT_DEG, f"tilt {tilt.max():.2f} deg at t = {t[tilt.argmax()]:.2f} s"
+    speed = np.hypot(qd[:, 0], qd[:, 1])
+    assert speed.max() <= SPEED_LIMIT + SPEED_TOLERANCE, (
+        f"speed {speed.max():.3f} m/s at t = {t[speed.argmax()]:.2f} s")
+
+
+def test_overtaken_from_behind_stays_clear(tmp_path):
+    scenario, t, q, qd = _run(tmp_path, "safety_overtake")
+    _assert_safe(scenario, t, q, qd, scenario.duration)
+    # the mover really passes the robot: it starts behind it and ends ahead of it
+    c, v, _ = scenario.obstacle_arrays()
+    mover_x = c[0, 0] + v[0, 0] * t
+    assert mover_x[0] < q[0, 0] and mover_x[-1] > q[-1, 0]
+
+
+def test_tilted_start_recovers_without_lunging(tmp_path):
+    scenario, t, q, qd = _run(tmp_path, "safety_tilted_start")
+    assert np.degrees(np.hypot(q[0, 2], q[0, 3])) > 11.0      # 8 deg about both axes
+    _assert_safe(scenario, t, q, qd, scenario.duration)
+
+
+def test_paper_moving_under_plant_mismatch_stays_clear(tmp_path):
+    scenario, t, q, qd = _run(tmp_path, "paper_moving", "--params", str(MISMATCH),
+                              "--duration", "12.0")
+    _assert_safe(scenario, t, q, qd, 12.0)
+    goal = np.asarray(scenario.reference.waypoints[-1])
+    assert np.hypot(*(q[-1, 0:2] - goal)) <= 0.15        # it still gets there (ref ends at 12 s)
+
+
+def test_blocked_goal_stops_short_and_holds(tmp_path):
+    scenario, t, q, qd = _run(tmp_path, "safety_blocked_goal")
+    _assert_safe(scenario, t, q, qd, scenario.duration)
+    gap = _clearances(scenario, t, q)[:, 0]             # the disc on the goal
+    speed = np.hypot(qd[:, 0], qd[:, 1])
+    near = np.flatnonzero(gap <= 0.3)
+    assert near.size, f"never came within 0.3 m of the blocking disc (closest {gap.min():.3f} m)"
+    t_near = t[near[0]]
+    stopped = np.flatnonzero((speed < 0.05) & (t >= t_near))
+    assert stopped.size, "never stopped"
+    t_stop = t[stopped[0]]
+    hold = t >= t_stop + 3.0
+    assert t[-1] >= t_stop + 3.5, f"stopped only at {t_stop:.2f} s"
+    assert speed[hold].max() < 0.05, f"moving at {speed[hold].max():.3f} m/s while holding"
+    assert gap[t >= t_stop].max() <= 0.3
+    # no orbiting: the bearing from the disc to the robot does not sweep after arriving
+    c, _, _ = scenario.obstacle_arrays()
+    bearing = np.degrees(np.arctan2(q[near[0]:, 1] - c[0, 1], q[near[0]:, 0] - c[0, 0]))
+    assert np.ptp(np.unwrap(bearing, period=360.0)) < 10.0
