@@ -109,8 +109,9 @@ def test_forced_failure_falls_back_to_shifted_plan_then_lqr():
         assert np.all(np.isfinite(res.u)) and np.all(np.abs(res.u) <= 5.0)
         assert not res.success
         kinds.append(res.fallback)
-    # the 0.5 s plan covers 25 control periods (j = 1..24 of 50 ms intervals), then LQR
-    assert kinds[:24] == ["shifted"] * 24 and set(kinds[24:]) == {"lqr"}
+    # the plan covers horizon / 20 ms control periods (j = 1 .. that - 1), then LQR
+    covered = int(round(ctrl.config.horizon / 0.02)) - 1
+    assert kinds[:covered] == ["shifted"] * covered and set(kinds[covered:]) == {"lqr"}
     assert res.fallback_count == 149
     assert np.degrees(np.max(np.abs(x[2:4]))) < 1.0           # the LQR holds balance
     assert np.hypot(x[5], x[6]) < 0.05                        # and brakes

@@ -91,6 +91,9 @@ class NmpcConfig:
     #: the reference governor (reference/governor.py): a goal inside an obstacle is replaced by
     #: a stop point this far [m] outside the obstacle's safety radius; None disables it
     stop_distance: float | None = 0.1
+    #: s; the ESO's d_hat acts on stage k with weight exp(-k step / disturbance_decay) (None:
+    #: held over the whole horizon)
+    disturbance_decay: float | None = None
 
     def __post_init__(self):
         require(self.horizon > 0.0, "horizon", f"must be > 0 s, got {self.horizon}")
@@ -130,6 +133,8 @@ class NmpcConfig:
                 "tilt_slack_weight_l2", "tilt slack weights must be >= 0 (l1) and > 0 (l2)")
         require(self.speed_slack_weight_l1 >= 0.0 and self.speed_slack_weight_l2 > 0.0,
                 "speed_slack_weight_l2", "speed slack weights must be >= 0 (l1) and > 0 (l2)")
+        require(self.disturbance_decay is None or self.disturbance_decay > 0.0,
+                "disturbance_decay", f"must be > 0 s or null, got {self.disturbance_decay}")
         require(self.stop_distance is None or self.stop_distance >= 0.0, "stop_distance",
                 f"must be >= 0 m or null, got {self.stop_distance}")
         require(self.time_budget is None or self.time_budget >= 0.0, "time_budget",

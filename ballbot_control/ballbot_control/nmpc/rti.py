@@ -251,7 +251,7 @@ class RtiSolver:
         dm = casadi.MX.sym("d", N_Q)
         sm = casadi.MX.sym("slots", cbf.SLOT_SIZE * m)
         taus = casadi.DM(np.arange(n) * pr.dt).T
-        x_next, a_d, b_d, c, cx, cu = mapped(xm, um, casadi.repmat(dm, 1, n),
+        x_next, a_d, b_d, c, cx, cu = mapped(xm, um, casadi.mtimes(dm, casadi.DM(pr.d_scale).T),
                                              casadi.repmat(sm, 1, n), taus)
         a_qp = casadi.MX(self.layout.a_sparsity, self.layout.jacobian_values(a_d, b_d, cx, cu))
         fn = casadi.Function(name, [xm, um, dm, sm], [x_next, c, a_qp])

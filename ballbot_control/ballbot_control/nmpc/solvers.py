@@ -113,6 +113,11 @@ class OcpProblem:
         self.model = model
         gamma = cbf.gamma_from_lambda(cfg.cbf_lambda, dt)
         self.gamma = gamma
+        # d_hat's weight per stage (N,): 1 held, or decaying with disturbance_decay [s] (a
+        # mismatch's residual depends on state and input; held for a whole horizon it is wrong)
+        tau = getattr(cfg, "disturbance_decay", None)
+        self.d_scale = (np.ones(n) if tau is None
+                        else np.exp(-dt * np.arange(n) / tau))
 
         # ---- one stage: x_{k+1} = F(x_k, u_k) and the CBF residuals -----------------------
         xs = casadi.SX.sym("x", N_X)
@@ -163,7 +168,7 @@ class OcpProblem:
         slots = p[o + N_X * (n + 1):]
         taus = casadi.DM(np.arange(n) * dt).T
         mapped = self.stage.map(n)
-        x_next_all, cbf_all = mapped(X[:, :n], U, casadi.repmat(d, 1, n),
+        x_next_all, cbf_all = mapped(X[:, :n], U, casadi.mtimes(d, casadi.DM(self.d_scale).T),
                                      casadi.repmat(slots, 1, n), taus)
         g_parts = [X[:, 0] - x0, casadi.vec(X[:, 1:] - x_next_all)]
         if n_slots:
