@@ -34,6 +34,8 @@ nmpc_node:
       torque_limit: 5.0         # N m per wheel (below the sim's 10 N m saturation)
       tilt_limit_deg: 15.0      # |phi_x|, |phi_y| over the horizon
       speed_limit: 1.0          # m/s, ball speed over the horizon (soft rows; inscribed octagon)
+      use_reference_governor: true  # a goal inside an obstacle becomes a stop point before it
+      stop_distance: 0.1        # m outside the obstacle's safety radius (the governor's stop point)
       use_cbf: true             # ablation: false removes the CBF constraints
       use_disturbance_compensation: true   # ablation: false ignores the ESO's d_hat
       cbf_lambda: 10.0          # 1/s, Table 1; gamma = 1 - exp(-lambda step)

@@ -69,9 +69,8 @@ class NmpcConfig:
     weights_u: tuple[float, float, float] = (0.1, 0.1, 0.1)
     torque_limit: float = 5.0
     tilt_limit_deg: float = 15.0
-    #: m/s; the ball speed over the horizon stays within it (soft rows, see solvers.soft_rows);
-    #: None removes the rows
-    speed_limit: float | None = 1.0
+    #: m/s; the ball speed over the horizon stays within it (soft rows, see solvers.soft_rows)
+    speed_limit: float = 1.0
     use_cbf: bool = True
     use_disturbance_compensation: bool = True
     cbf_lambda: float = 10.0
@@ -89,11 +88,12 @@ class NmpcConfig:
     speed_slack_weight_l2: float = 1.0e5
     time_budget: float | None = None
     #: the reference governor (reference/governor.py): a goal inside an obstacle is replaced by
-    #: a stop point this far [m] outside the obstacle's safety radius; None disables it
-    stop_distance: float | None = 0.1
-    #: s; the ESO's d_hat acts on stage k with weight exp(-k step / disturbance_decay) (None:
-    #: held over the whole horizon)
-    disturbance_decay: float | None = None
+    #: a stop point stop_distance [m] outside the obstacle's safety radius
+    use_reference_governor: bool = True
+    stop_distance: float = 0.1
+    #: s; the ESO's d_hat acts on stage k with weight exp(-k step / disturbance_decay) (0: held
+    #: over the whole horizon)
+    disturbance_decay: float = 0.0
 
     def __post_init__(self):
         require(self.horizon > 0.0, "horizon", f"must be > 0 s, got {self.horizon}")
@@ -119,8 +119,8 @@ class NmpcConfig:
         require(self.torque_limit > 0.0, "torque_limit", f"must be > 0, got {self.torque_limit}")
         require(0.0 < self.tilt_limit_deg < 90.0, "tilt_limit_deg",
                 f"must be in (0, 90), got {self.tilt_limit_deg}")
-        require(self.speed_limit is None or self.speed_limit > 0.0, "speed_limit",
-                f"must be > 0 m/s or null, got {self.speed_limit}")
+        require(self.speed_limit > 0.0, "speed_limit",
+                f"must be > 0 m/s, got {self.speed_limit}")
         require(self.cbf_lambda > 0.0, "cbf_lambda", f"must be > 0, got {self.cbf_lambda}")
         require(self.robot_radius >= 0.0, "robot_radius", f"must be >= 0, got {self.robot_radius}")
         require(self.safety_margin >= 0.0, "safety_margin",
@@ -133,10 +133,10 @@ class NmpcConfig:
                 "tilt_slack_weight_l2", "tilt slack weights must be >= 0 (l1) and > 0 (l2)")
         require(self.speed_slack_weight_l1 >= 0.0 and self.speed_slack_weight_l2 > 0.0,
                 "speed_slack_weight_l2", "speed slack weights must be >= 0 (l1) and > 0 (l2)")
-        require(self.disturbance_decay is None or self.disturbance_decay > 0.0,
-                "disturbance_decay", f"must be > 0 s or null, got {self.disturbance_decay}")
-        require(self.stop_distance is None or self.stop_distance >= 0.0, "stop_distance",
-                f"must be >= 0 m or null, got {self.stop_distance}")
+        require(self.disturbance_decay >= 0.0, "disturbance_decay",
+                f"must be >= 0 s, got {self.disturbance_decay}")
+        require(self.stop_distance >= 0.0, "stop_distance",
+                f"must be >= 0 m, got {self.stop_distance}")
         require(self.time_budget is None or self.time_budget >= 0.0, "time_budget",
                 f"must be >= 0 s or null, got {self.time_budget}")
 
@@ -187,6 +187,17 @@ describe(NmpcConfig, {
     "tilt_slack_weight_l2": ParamDoc("L2 penalty on the tilt-bound slack", "1/rad^2",
                                      "(0, inf)"),
     "time_budget": ParamDoc("set by nmpc_node (realtime mode only)", "wall s", derived=True),
+    "speed_limit": ParamDoc("bound on the ball speed over the horizon (soft rows, an octagon "
+                            "inscribed in the circle of this radius)", "m/s", "(0, inf)"),
+    "speed_slack_weight_l1": ParamDoc("L1 penalty on the speed-bound slack", "s/m", "[0, inf)"),
+    "speed_slack_weight_l2": ParamDoc("L2 penalty on the speed-bound slack", "s^2/m^2",
+                                      "(0, inf)"),
+    "use_reference_governor": ParamDoc("a goal inside an obstacle becomes a stop point in front "
+                                       "of it (reference/governor.py)"),
+    "stop_distance": ParamDoc("distance of the governor's stop point outside the obstacle's "
+                              "safety radius", "m", "[0, inf)"),
+    "disturbance_decay": ParamDoc("time constant of d_hat's weight over the horizon; 0 holds it",
+                                  "s", "[0, inf)"),
 })
 
 
@@ -370,7 +381,7 @@ class Nmpc:
         x_ref = np.asarray(reference.sample(times), dtype=float).reshape(pr.n + 1, N_X)
         arrays = cbf.obstacle_arrays(obstacles, t_ns)
         blocked = 0
-        if cfg.stop_distance is not None and arrays[0].shape[0]:
+        if cfg.use_reference_governor and arrays[0].shape[0]:
             x_ref, blocked = self._govern(reference, x_ref, x0, arrays)
         rel = self._relevant(x0, arrays)
         p = pr.pack(x0, d_hat, x_ref, rel.slots if self.n_slots else np.zeros(0))

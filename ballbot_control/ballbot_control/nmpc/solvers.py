@@ -67,11 +67,11 @@ def soft_rows(cfg) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     -------
     coef : (R, 10) array
     slack_coef : (R, S) array
-        The slacks' coefficients (+1 or -1 on the row's slack), S = 1 or 2 slacks per stage.
+        The slacks' coefficients (+1 or -1 on the row's slack), S = 2 slacks per stage.
     lb, ub : (R,) arrays
     """
     tilt = np.radians(cfg.tilt_limit_deg)
-    n_slack = 1 if cfg.speed_limit is None else 2
+    n_slack = 2
     rows, slack_rows, lbs, ubs = [], [], [], []
 
     def pair(coef, bound, slack):
@@ -84,12 +84,11 @@ def soft_rows(cfg) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
 
     for angle in (2, 3):
         pair(np.eye(N_X)[angle], tilt, 0)
-    if cfg.speed_limit is not None:
-        v_face = cfg.speed_limit * np.cos(np.pi / 8.0)
-        for dx, dy in SPEED_DIRECTIONS:
-            coef = np.zeros(N_X)
-            coef[5], coef[6] = dx, dy
-            pair(coef, v_face, 1)
+    v_face = cfg.speed_limit * np.cos(np.pi / 8.0)
+    for dx, dy in SPEED_DIRECTIONS:
+        coef = np.zeros(N_X)
+        coef[5], coef[6] = dx, dy
+        pair(coef, v_face, 1)
     return np.array(rows), np.array(slack_rows), np.array(lbs), np.array(ubs)
 
 
@@ -115,9 +114,8 @@ class OcpProblem:
         self.gamma = gamma
         # d_hat's weight per stage (N,): 1 held, or decaying with disturbance_decay [s] (a
         # mismatch's residual depends on state and input; held for a whole horizon it is wrong)
-        tau = getattr(cfg, "disturbance_decay", None)
-        self.d_scale = (np.ones(n) if tau is None
-                        else np.exp(-dt * np.arange(n) / tau))
+        tau = cfg.disturbance_decay
+        self.d_scale = np.exp(-dt * np.arange(n) / tau) if tau > 0.0 else np.ones(n)
 
         # ---- one stage: x_{k+1} = F(x_k, u_k) and the CBF residuals -----------------------
         xs = casadi.SX.sym("x", N_X)
@@ -196,9 +194,8 @@ class OcpProblem:
             cost += cfg.slack_weight_l2 * casadi.sumsqr(S)
         cost += cfg.tilt_slack_weight_l1 * casadi.sum2(ST[0, :])
         cost += cfg.tilt_slack_weight_l2 * casadi.sumsqr(ST[0, :])
-        if n_ss > 1:
-            cost += cfg.speed_slack_weight_l1 * casadi.sum2(ST[1, :])
-            cost += cfg.speed_slack_weight_l2 * casadi.sumsqr(ST[1, :])
+        cost += cfg.speed_slack_weight_l1 * casadi.sum2(ST[1, :])
+        cost += cfg.speed_slack_weight_l2 * casadi.sumsqr(ST[1, :])
 
         # ---- simple bounds ---------------------------------------------------------------
         lbw = np.full(nw, -np.inf)
@@ -227,9 +224,7 @@ class OcpProblem:
         return np.asarray(w)[self.i_t[:, 0]]
 
     def speed_slacks(self, w) -> np.ndarray:
-        """Speed slacks (N,) [m/s] (zeros without a speed limit)."""
-        if self.i_t.shape[1] < 2:
-            return np.zeros(self.n)
+        """Speed slacks (N,) [m/s]."""
         return np.asarray(w)[self.i_t[:, 1]]
 
     def pack(self, x0, d_hat, x_ref, slots) -> np.ndarray:
