@@ -234,7 +234,7 @@ def test_parameter_services_show_every_key_with_its_description(installed_graph,
                              "disturbance": "none"},       # from the scenario file
                 "eso_node": {"diagnostics_period": 0.5, "torque_limit": 10.0,
                              "measurement_rate": 200.0},   # -p, then model.yaml's shared keys
-                "nmpc_node": {"nmpc.horizon": 0.5, "control_rate": 50.0,
+                "nmpc_node": {"nmpc.horizon": 1.0, "control_rate": 50.0,
                               "reference.plan_topic": "ballbot/plan"},
                 "obstacles_node": {"publish_rate": 50.0, "use_sim_time": True}}[node_name]
     for key, value in expected.items():
