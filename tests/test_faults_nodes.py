@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -172,11 +173,13 @@ def test_obstacle_node_loss_stops_holds_and_resumes(probe, node_processes, tmp_p
     node_processes.append(revived)
     assert _wait_for(lambda: p.markers and p.markers[-1] > last_obstacle + 4 * NS, 120), \
         revived.logs()
-    with p.lock:
-        back = min(m for m in p.markers if m > last_obstacle)
     _wait_end(procs, 120.0)
     assert procs["sim"].popen.returncode == 0, procs["sim"].logs() + procs["nmpc"].logs()
     assert procs["nmpc"].alive(), procs["nmpc"].logs()
+    # when the controller had obstacles again (this probe may discover the new node later)
+    found = re.search(r"obstacles back at (\d+) ns", procs["nmpc"].logs())
+    assert found, procs["nmpc"].logs()[-3000:]
+    back = int(found.group(1))
     truth = check_truth(p, 30 * NS)
     diags = _nmpc_diags(p)
     during = [d for d in diags if last_obstacle < int(d.get("stamp_ns", "0")) < back]

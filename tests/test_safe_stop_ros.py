@@ -124,7 +124,8 @@ def test_expired_timed_path_stops_holds_and_a_new_path_resumes(probe, node_proce
     truth = check_truth(p, 16 * NS)
     diags = _nmpc_diags(p)
     expired = _stop_since(diags, "timed path expired")
-    assert now < expired < resume_ns, (now, expired, resume_ns)
+    # (the probe's sim time is the last ground truth it received: never ahead of the graph)
+    assert now <= expired < resume_ns, (now, expired, resume_ns)
     during = [d for d in diags if expired < int(d["stamp_ns"]) < resume_ns]
     assert during and all(d.get("fallback") == "brake_and_hold" for d in during), during[-1:]
     with p.lock:
