@@ -36,6 +36,7 @@ nmpc_node:
       speed_limit: 1.0          # m/s, ball speed over the horizon (soft rows; inscribed octagon)
       use_reference_governor: true  # a goal inside an obstacle becomes a stop point before it
       stop_distance: 0.1        # m outside the obstacle's safety radius (the governor's stop point)
+      disturbance_decay: 0.25   # s; d_hat's weight exp(-t / this) over the horizon (0: held; docs/SAFETY.md)
       use_cbf: true             # ablation: false removes the CBF constraints
       use_disturbance_compensation: true   # ablation: false ignores the ESO's d_hat
       cbf_lambda: 10.0          # 1/s, Table 1; gamma = 1 - exp(-lambda step)

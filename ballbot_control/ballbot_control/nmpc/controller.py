@@ -93,7 +93,7 @@ class NmpcConfig:
     stop_distance: float = 0.1
     #: s; the ESO's d_hat acts on stage k with weight exp(-k step / disturbance_decay) (0: held
     #: over the whole horizon)
-    disturbance_decay: float = 0.0
+    disturbance_decay: float = 0.25
 
     def __post_init__(self):
         require(self.horizon > 0.0, "horizon", f"must be > 0 s, got {self.horizon}")
