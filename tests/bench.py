@@ -17,7 +17,8 @@ from pathlib import Path
 
 from tests.ros_harness import isolate_environment
 
-AREAS = ("sim", "eso", "nmpc", "obstacles", "bag", "messaging", "closed_loop", "foxglove")
+AREAS = ("sim", "eso", "nmpc", "nmpc_baselines", "obstacles", "bag", "messaging", "closed_loop",
+         "foxglove")
 
 
 def machine() -> dict:

@@ -39,6 +39,8 @@ Solvers
 from __future__ import annotations
 
 import dataclasses
+import os
+import tempfile
 import time
 
 import casadi
@@ -245,26 +247,61 @@ class OcpProblem:
 
 
 class IpoptSolver:
-    """IPOPT on the full NLP (exact Hessian, expanded to SX): the reference."""
+    """IPOPT on the full NLP (expanded to SX): the reference.
+
+    Parameters
+    ----------
+    problem : OcpProblem
+    cfg : NmpcConfig
+        ``max_iter`` and ``ipopt_hessian`` (exact | limited-memory) are used.
+    jit : bool
+        Compile the NLP's functions (objective, constraints, derivatives) to C with CasADi's JIT
+        before the first solve, instead of evaluating them in CasADi's virtual machine.
+    warm_start : bool
+        Start each solve from the previous solution's multipliers as well as from the shifted
+        primal guess, with IPOPT's warm-start options (a small initial barrier parameter and
+        bound push), as an MPC user of IPOPT at its best would.
+    """
 
     name = "ipopt"
 
-    def __init__(self, problem: OcpProblem, cfg):
+    def __init__(self, problem: OcpProblem, cfg, jit: bool = False, warm_start: bool = False):
         nlp = {"x": problem.w_sym, "p": problem.p_sym, "f": problem.f_sym, "g": problem.g_sym}
-        opts = {"expand": True, "print_time": False,
-                "ipopt": {"print_level": 0, "max_iter": cfg.max_iter, "tol": 1e-6,
-                          "sb": "yes", "hessian_approximation": cfg.ipopt_hessian}}
+        ipopt = {"print_level": 0, "max_iter": cfg.max_iter, "tol": 1e-6, "sb": "yes",
+                 "hessian_approximation": cfg.ipopt_hessian}
+        if warm_start:
+            ipopt.update({"warm_start_init_point": "yes", "mu_init": 1e-4,
+                          "warm_start_bound_push": 1e-6, "warm_start_slack_bound_push": 1e-6,
+                          "warm_start_mult_bound_push": 1e-6})
+        opts = {"expand": True, "print_time": False, "ipopt": ipopt}
+        self._jit_dir = None
+        if jit:
+            # CasADi writes its generated C and objects into jit_options.directory (default: the
+            # working directory): keep them in a temporary one. -O0: the exact Hessian's
+            # generated code took over 15 minutes to build at -O1 here.
+            self._jit_dir = tempfile.TemporaryDirectory(prefix="ballbot_ipopt_jit_")
+            opts.update({"jit": True, "compiler": "shell",
+                         "jit_name": "nmpc_ipopt",
+                         "jit_options": {"flags": ["-O0"], "verbose": False,
+                                         "directory": self._jit_dir.name + os.sep}})
         self.problem = problem
         self.solver = casadi.nlpsol("nmpc_ipopt", "ipopt", nlp, opts)
-        self.lam_g = None
+        self.warm_start = warm_start
+        self.lam_x: np.ndarray | None = None
+        self.lam_g: np.ndarray | None = None
 
     def solve(self, w0, p, first: bool) -> tuple[np.ndarray, bool, str, int]:
         pr = self.problem
         args = dict(x0=w0, p=p, lbx=pr.lbw, ubx=pr.ubw, lbg=pr.lbg, ubg=pr.ubg)
+        if self.warm_start and not first and self.lam_x is not None:
+            args.update(lam_x0=self.lam_x, lam_g0=self.lam_g)
         sol = self.solver(**args)
         stats = self.solver.stats()
         status = stats.get("return_status", "unknown")
         ok = bool(stats.get("success", False)) or status == "Solved_To_Acceptable_Level"
+        if ok:
+            self.lam_x = np.asarray(sol["lam_x"]).ravel()
+            self.lam_g = np.asarray(sol["lam_g"]).ravel()
         return np.asarray(sol["x"]).ravel(), ok, status, int(stats.get("iter_count", 0))
 
 
