@@ -128,8 +128,9 @@ def scaling(quick: bool, figure: Path) -> dict:
         fig = _closed_loop(ctrl, model, x0, ref, obstacles, steps)
         fig["relevance_ms"] = _relevance_cost(ctrl, obstacles)
         out["obstacles"][count] = fig
+    step = NmpcConfig().step
     for n in stages:
-        config = NmpcConfig(horizon=0.05 * n)
+        config = NmpcConfig(horizon=round(step * n, 9))
         fig = _closed_loop(Nmpc(config, model), model, x0, ref, scene(2), steps)
         out["stages"][n] = fig
     print("\n| scene | median ms | p95 ms | relevance filter ms | min clearance m |")
@@ -161,7 +162,8 @@ def _plot(out: dict, figure: Path) -> None:
     stages = sorted(out["stages"])
     for key, label in (("median_ms", "step median"), ("p95_ms", "step p95")):
         ax_n.plot(stages, [out["stages"][n][key] for n in stages], "o-", label=label)
-    ax_n.set(xlabel="shooting intervals N (step 50 ms)", ylabel="wall time [ms]",
+    ax_n.set(xlabel=f"shooting intervals N (step {NmpcConfig().step * 1e3:g} ms)",
+             ylabel="wall time [ms]",
              title="2 obstacles")
     ax_n.legend()
     for ax in (ax_obs, ax_n):
