@@ -90,7 +90,9 @@ def test_record_the_demo_graph_without_drops(tmp_path, node_processes):
     assert recorder.stop(timeout=20) == 0, _log(recorder)
     assert "Traceback" not in _log(recorder)
 
-    counts = check_bag_independently(tmp_path / "bag")
+    # tests.bag_graph publishes bytes made by serialize_message (serialized once, for the
+    # rate), so rmw's 8 extra bytes after an empty float64[] travel with its JointStates
+    counts = check_bag_independently(tmp_path / "bag", strict=False)
     for name, _type, rate in GRAPH:
         assert sent[name] == int(rate * seconds)
         assert counts[name] == sent[name], (name, counts[name], sent[name])
@@ -120,7 +122,7 @@ def test_topics_appearing_later_are_discovered(tmp_path, node_processes):
         time.sleep(1.0)
     sent = [_wait_file(tmp_path / f"{k}.json", p, 60)["published"] for k, p in enumerate(pubs)]
     assert recorder.stop(timeout=20) == 0, _log(recorder)
-    counts = check_bag_independently(tmp_path / "bag")
+    counts = check_bag_independently(tmp_path / "bag", strict=False)  # serialize_message bytes
     assert counts == {"/late/a": sent[0]["/late/a"], "/late/b": sent[1]["/late/b"]} == \
         {"/late/a": 400, "/late/b": 400}
 
