@@ -17,8 +17,10 @@ from pathlib import Path
 
 from tests.ros_harness import isolate_environment
 
-AREAS = ("sim", "eso", "nmpc", "nmpc_baselines", "obstacles", "bag", "messaging", "closed_loop",
-         "foxglove")
+AREAS = ("sim", "eso", "nmpc", "obstacles", "bag", "messaging", "closed_loop", "foxglove")
+#: Areas run only when named with --only: IPOPT's JIT build of the exact Hessian alone took over
+#: 15 minutes on this 2-core machine under load, too long for every `make bench`.
+EXTRA_AREAS = ("nmpc_baselines",)
 
 
 def machine() -> dict:
@@ -38,7 +40,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m tests.bench", description=__doc__.splitlines()[0])
     parser.add_argument("--out", default="out/bench.json", help="where to write the JSON figures")
     parser.add_argument("--quick", action="store_true", help="fewer repetitions (smoke run)")
-    parser.add_argument("--only", action="append", choices=AREAS, help="run only these areas")
+    parser.add_argument("--only", action="append", choices=AREAS + EXTRA_AREAS, help="run only these areas")
     parser.add_argument("--soak", action="store_true", help="run the 10-minute soak instead")
     args = parser.parse_args(argv)
     isolate_environment()

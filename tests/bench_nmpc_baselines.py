@@ -14,6 +14,8 @@ Then the scaling figure: the step's median / p95 against the obstacles in the sc
 (1, 4, 10, 40, 200) at N = 10, and against N (10, 20, 40) with the paper's two obstacles, with
 the relevance filter's own cost timed separately (it is part of the step). Writes
 ``out/nmpc_scaling.png``. Benchmarks measure; they never assert.
+
+Not part of the default ``make bench``: ``python -m tests.bench --only nmpc_baselines``.
 """
 
 from __future__ import annotations
