@@ -18,7 +18,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-N_Q = 5
+from ballbot_sim.dynamics import N_Q
 
 
 class Governed(NamedTuple):
