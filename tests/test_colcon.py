@@ -38,10 +38,7 @@ GOAL = (0.8, 0.8)
 T0, DT, POSES = 1.0, 0.25, 33            # the end at t = 9 s
 SIM_DURATION = 13.0
 GOAL_TOLERANCE_M = 0.1
-#: upright as the safety criteria define it; the Path reaches the controller at a wall-clock-
-#: dependent sim time, possibly after its first poses' stamps, and the catch-up tilts more
-#: than the steady follow (1.7 deg seen on a quiet machine, 10.9 deg under load)
-TILT_LIMIT_DEG = 20.0
+TILT_LIMIT_DEG = 10.0
 
 
 def test_colcon_build_installs_the_ament_layout(colcon_workspace):
@@ -96,8 +93,9 @@ def test_installed_ballbot_runs_a_scenario_from_the_install_space(colcon_workspa
     assert summary["status"] == "completed", summary
 
 
-def _planner_path():
-    """nav_msgs/Path built by hand, as any planner would (no ballbot code)."""
+def _planner_path(t0: float = T0):
+    """nav_msgs/Path built by hand, as any planner would (no ballbot code); pose i at
+    ``t0 + i * DT`` [s of sim time]."""
     from geometry_msgs.msg import PoseStamped
     from nav_msgs.msg import Path
 
@@ -106,7 +104,7 @@ def _planner_path():
     for i in range(POSES):
         pose = PoseStamped()
         pose.header.frame_id = "odom"
-        t_ns = int(round((T0 + i * DT) * 1e9))
+        t_ns = int(round((t0 + i * DT) * 1e9))
         pose.header.stamp.sec, pose.header.stamp.nanosec = divmod(t_ns, 1_000_000_000)
         s = i / (POSES - 1)
         pose.pose.position.x, pose.pose.position.y = GOAL[0] * s, GOAL[1] * s
@@ -148,7 +146,11 @@ def installed_graph(colcon_workspace, tmp_path_factory):
                                       env=env, command=[str(exe)])
         assert spin_until(executor, lambda: planner.get_subscription_count() > 0, 180), \
             procs["nmpc_node"].logs()[-3000:]
-        planner.publish(_planner_path())
+        # a planner times its path from the clock it sees: sim time has run on while the
+        # nodes and the match came up (lockstep paces it, not the wall clock)
+        assert spin_until(executor, lambda: bool(odom), 120), procs["sim_node"].logs()[-2000:]
+        seen["t0"] = max(T0, _stamp(odom[-1]) + T0)
+        planner.publish(_planner_path(seen["t0"]))
         seen["published_wall"] = time.monotonic()
         yield seen
     finally:
@@ -170,20 +172,22 @@ def _stamp(msg) -> float:
 
 def test_installed_nodes_follow_a_default_qos_path_upright(installed_graph):
     odom = installed_graph["odom"]
-    spin_until(installed_graph["executor"], lambda: odom and _stamp(odom[-1]) >= SIM_DURATION, 300)
+    t0 = installed_graph["t0"]
+    done = t0 - T0 + SIM_DURATION
+    spin_until(installed_graph["executor"], lambda: odom and _stamp(odom[-1]) >= done, 300)
     for name, proc in installed_graph["procs"].items():
         assert proc.alive(), f"{name} died:\n{proc.logs()[-2000:]}"
-    assert odom and _stamp(odom[-1]) >= SIM_DURATION, \
+    assert odom and _stamp(odom[-1]) >= done, \
         installed_graph["procs"]["sim_node"].logs()[-2000:]
     end = odom[-1].pose.pose.position
     error = math.hypot(end.x - GOAL[0], end.y - GOAL[1])
-    tilt = max(_tilt_deg(m) for m in odom)
+    tilt = max(_tilt_deg(m) for m in odom)   # from t = 0: balancing before the path counts
     print(f"\ninstalled graph: end ({end.x:.3f}, {end.y:.3f}) m, {error:.3f} m from the path's "
           f"end, max tilt {tilt:.2f} deg, {len(odom)} odometry messages")
     assert error < GOAL_TOLERANCE_M
     assert tilt < TILT_LIMIT_DEG
     # it followed the path, not a straight dash: halfway in time, near halfway in space
-    mid = min(odom, key=lambda m: abs(_stamp(m) - (T0 + DT * (POSES - 1) / 2)))
+    mid = min(odom, key=lambda m: abs(_stamp(m) - (t0 + DT * (POSES - 1) / 2)))
     p = mid.pose.pose.position
     assert math.hypot(p.x - GOAL[0] / 2, p.y - GOAL[1] / 2) < 0.25
 
