@@ -30,7 +30,7 @@ from ballbot_control.nmpc.controller import Nmpc, NmpcConfig
 from ballbot_control.nmpc.solvers import IpoptSolver
 from ballbot_sim.dynamics import BallbotModel
 from tests import nmpc_closed_loop as cl
-from tests.bench_nmpc import scene
+from tests.bench_nmpc import _tracking_cost, scene
 
 CONTROL_PERIOD = 0.02
 
@@ -39,12 +39,10 @@ def _closed_loop(ctrl: Nmpc, model, x0, ref, obstacles, steps: int) -> dict:
     ctrl.reset()
     out = cl.run(ctrl, model, x0, ref, obstacles, steps * CONTROL_PERIOD)
     st = out["solve_time"][1:] * 1e3          # the cold first step is not timed
-    t = CONTROL_PERIOD * np.arange(out["x"].shape[0])
-    err = out["x"][:, :5] - np.asarray(ref.sample(t))[:, :5]
     return {"median_ms": float(np.median(st)), "p95_ms": float(np.percentile(st, 95)),
             "max_ms": float(np.max(st)), "steps": int(st.size),
             "min_clearance_m": float(out["min_clearance"]),
-            "tracking_cost": float(CONTROL_PERIOD * np.sum(err * err)),
+            "tracking_cost": _tracking_cost(out, ref),
             "peak_tilt_deg": out["peak_tilt_deg"]}
 
 
