@@ -252,6 +252,10 @@ def test_external_planner_closed_loop(ros_node, tmp_path):
     try:
         assert spin_until(executor, lambda: sim_time() > 2.0 or planner.poll() is not None
                           or orch.poll() is not None, 300.0)
+        # the controller's subscriptions are volatile: what is sent before discovery matched
+        # them is not delivered later, so the injection waits for the match
+        assert spin_until(executor, lambda: bad_plan.get_subscription_count() >= 1
+                          and bad_goal.get_subscription_count() >= 1, 30.0)
         for msg in bad * 3:
             bad_plan.publish(msg)
             injected += 1

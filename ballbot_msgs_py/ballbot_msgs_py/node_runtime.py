@@ -82,7 +82,7 @@ def run_node(node_name: str, description: str, config_cls: type,
             raise ConfigError(f"unexpected argument {own[0]!r}: a node takes only "
                               "--ros-args (--params-file FILE, -p NAME:=VALUE, -r __ns:=/NS)")
         check_files_exist(ros_args)
-        init_rclpy(node_name, ros_args)
+        init_rclpy(node_name, ros_args, own_signal_handlers=True)
     except BallbotError as exc:
         print(f"{node_name}: error: {exc}", file=sys.stderr)
         return EXIT_CONFIG
@@ -90,6 +90,8 @@ def run_node(node_name: str, description: str, config_cls: type,
     from rclpy.executors import ExternalShutdownException
 
     node = None
+    stop = threading.Event()
+    previous = install_stop_handlers(stop, second_interrupts=True)
     try:
         fqn, overrides, reserved = probe(node_name)
         config, values = resolve(config_cls, fqn, files, ros_args, overrides, reserved,
@@ -102,7 +104,7 @@ def run_node(node_name: str, description: str, config_cls: type,
         gc.freeze()
         executor = make_executor()
         executor.add_node(node)
-        spin_until_shutdown(executor)
+        spin_until_shutdown(executor, stop=stop)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except BallbotError as exc:
@@ -115,6 +117,7 @@ def run_node(node_name: str, description: str, config_cls: type,
                 close()
             node.destroy_node()
         rclpy.try_shutdown()
+        restore_handlers(previous)
     return 0
 
 
@@ -134,8 +137,12 @@ def make_executor():
     return SingleThreadedExecutor()
 
 
-def spin_until_shutdown(executor, period: float = 0.1) -> None:
-    """Dispatch callbacks until the context shuts down (SIGINT/SIGTERM or a node's own stop).
+def spin_until_shutdown(executor, period: float = 0.1, stop: threading.Event | None = None
+                        ) -> None:
+    """Dispatch callbacks until ``stop`` is set (SIGINT/SIGTERM) or the context shuts down.
+
+    A stop asked for by a signal takes effect between callbacks: the one in progress (an NMPC
+    solve, a bag write) finishes and its messages go out while the context is still valid.
 
     ``spin_once`` with a timeout instead of ``spin()``: rclpy 7.1.6's ``EventsExecutor.spin()``
     never dispatched here (a node's timers and subscriptions stayed silent), ``spin_once`` does.
@@ -143,20 +150,27 @@ def spin_until_shutdown(executor, period: float = 0.1) -> None:
     import rclpy
 
     context = executor.context
-    while rclpy.ok(context=context):
+    while rclpy.ok(context=context) and not (stop is not None and stop.is_set()):
         executor.spin_once(timeout_sec=period)
 
 
-def install_stop_handlers(stop: threading.Event, install: bool = True) -> dict:
+def install_stop_handlers(stop: threading.Event, install: bool = True,
+                          second_interrupts: bool = False) -> dict:
     """Make SIGINT and SIGTERM set ``stop`` (main thread only); return the previous handlers.
 
-    For tools that finalize files on Ctrl-C (recorder, player): pass the result to
-    :func:`restore_handlers` once done.
+    For tools that finalize files on Ctrl-C (recorder, player) and for the nodes: pass the result
+    to :func:`restore_handlers` once done. With ``second_interrupts``, a signal arriving after
+    ``stop`` is set raises KeyboardInterrupt, so a second Ctrl-C ends a long callback (a compile).
     """
+    def on_signal(*_):
+        if second_interrupts and stop.is_set():
+            raise KeyboardInterrupt
+        stop.set()
+
     previous = {}
     if install and threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGINT, signal.SIGTERM):
-            previous[sig] = signal.signal(sig, lambda *_: stop.set())
+            previous[sig] = signal.signal(sig, on_signal)
     return previous
 
 

@@ -37,8 +37,11 @@ def check_files_exist(ros_args: Sequence[str]) -> None:
         file_sections(path, "/")
 
 
-def init_rclpy(program: str, ros_args: Sequence[str]) -> None:
+def init_rclpy(program: str, ros_args: Sequence[str], own_signal_handlers: bool = False) -> None:
     """``rclpy.init`` with ``ros_args``; a parse error becomes one ConfigError line.
+
+    With ``own_signal_handlers`` rclpy installs none: the caller stops on SIGINT/SIGTERM itself
+    (:func:`ballbot_msgs_py.node_runtime.run_node` finishes the callback in progress first).
 
     rcl logs its own "Failed to parse global arguments" to stderr before raising: that output is
     captured while initializing, so a bad argument prints exactly one line.
@@ -50,7 +53,12 @@ def init_rclpy(program: str, ros_args: Sequence[str]) -> None:
     with tempfile.TemporaryFile() as capture:
         os.dup2(capture.fileno(), 2)
         try:
-            rclpy.init(args=[program, *ros_args])
+            if own_signal_handlers:
+                from rclpy.signals import SignalHandlerOptions
+                rclpy.init(args=[program, *ros_args],
+                           signal_handler_options=SignalHandlerOptions.NO)
+            else:
+                rclpy.init(args=[program, *ros_args])
         except Exception as exc:  # RCLError, UnknownROSArgsError: both are the user's arguments
             os.dup2(saved, 2)
             text = _RCL_LOCATION.sub("", str(exc)).replace("failed to initialize rcl: ", "")
