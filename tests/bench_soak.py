@@ -1,4 +1,4 @@
-"""Soak benchmark (issue 10 item 6): a long ``--realtime`` run with the recorder on.
+"""Soak benchmark: a long ``--realtime`` run with the recorder on.
 
 ``run(quick=False)`` runs ``orchestrate.py run`` on paper_moving for 600 s of sim time in real
 time (``quick``: 30 s) with ``--bag``, samples the resident set size (VmRSS, /proc) of every node

@@ -1,4 +1,4 @@
-"""Fault suite, files (issue 10 item 5): damaged bags and bad YAML through the real command lines.
+"""Fault suite, files: damaged bags and bad YAML through the real command lines.
 
 Every case runs the real CLI as a subprocess (``orchestrate.py info/play/report/run``,
 ``python -m <node> --ros-args --params-file bad.yaml``) and requires: a non-zero exit, exactly one line on

@@ -1,4 +1,4 @@
-"""Fault suite, bad messages (issue 10 item 1): an independent rclpy process injects them.
+"""Fault suite, bad messages: an independent rclpy process injects them.
 
 The graph is real: sim_node, eso_node and obstacles_node run as separate processes in lockstep.
 This test process is (a) the controller -- a discrete LQR on the ESO estimate, answering every
@@ -363,7 +363,7 @@ def test_controller_drops_bad_estimates_obstacles_and_paths(probe, node_processe
     controller, which never forwards them: the sim sees no bad command at all."""
     import importlib.util
     assert importlib.util.find_spec("ballbot_control.nmpc_node") is not None, \
-        "ballbot_control.nmpc_node is missing (issue 10 needs it in the loop)"
+        "ballbot_control.nmpc_node is missing (the fault suite needs it in the loop)"
     p = probe("fault_injector_nmpc")
     nmpc = NodeProcess("ballbot_control.nmpc_node", ROS, tmp_path)
     eso = NodeProcess("ballbot_control.eso_node", ROS, tmp_path)

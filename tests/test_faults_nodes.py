@@ -1,4 +1,4 @@
-"""Fault suite, nodes, stale/late data and solver faults (issue 10 items 2-4).
+"""Fault suite, nodes, stale/late data and solver faults.
 
 * SIGKILL of each node in turn during ``orchestrate.py run``: the orchestrator names the dead
   node, stops the others, exits 1; the bag opens with the ``mcap`` reader; no process survives.
@@ -148,7 +148,7 @@ def _obstacles_node(tmp_path, scenario: Path, name: str = "obstacles_node") -> N
 
 def test_obstacle_node_loss_stops_holds_and_resumes(probe, node_processes, tmp_path,
                                                     record_property):
-    """issue 17 item 3, lockstep. Kill obstacles_node at t = 3 s (robot moving along the
+    """Lockstep. Kill obstacles_node at t = 3 s (robot moving along the
     paper's line at ~0.35 m/s): the controller reports ``brake_and_hold`` within one control
     period (+ the lockstep obstacle wait); the robot's speed is below 0.05 m/s within 3 s; it
     then holds within 0.1 m of where it stopped, upright and clear of the last obstacles, until
@@ -251,7 +251,7 @@ def test_stale_estimate_makes_the_controller_fall_back(probe, node_processes, tm
 def test_latency_on_the_measurement_path_realtime(probe, node_processes, tmp_path, delay_ms,
                                                   record_property):
     """Real-time mode with a relay adding ``delay_ms`` between the sim and the ESO, paper_static
-    for 8 s: measures the limit (issue 10 item 3: stable, or the limit measured and documented).
+    for 8 s: measures the limit (stable, or the limit measured and documented).
 
     Measured here (docs/RELIABILITY.md): held at 5 and 20 ms, 0 stale estimates, 0 fallbacks,
     clearance 0.018 / 0.013 m. What must hold either way (a slower machine may not hold): the controller stays up, every torque reaching the plant is

@@ -1,4 +1,4 @@
-"""Across hosts (issue 10 item 7): plant and controller in two network namespaces over a veth pair.
+"""Across hosts: plant and controller in two network namespaces over a veth pair.
 
 Namespace P holds the plant side (sim_node + eso_node), namespace C the controller side
 (obstacles_node + the controller + the plan publisher / listener ``tests.netns_peer``). They are

@@ -1,4 +1,4 @@
-"""Planner integration over real ROS graphs (issue 8).
+"""Planner integration over real ROS graphs.
 
 1. ``test_reference_inputs_over_ros``: :class:`ReferenceInputs` hosted in its own process
    (``tests/reference_host.py``) receives Path, PoseStamped, Twist and TwistStamped from this one;

@@ -1,4 +1,4 @@
-"""A bag of a real `orchestrate.py run --bag` (issue 7): independent readers agree with our
+"""A bag of a real `orchestrate.py run --bag`: independent readers agree with our
 metadata, the counts match what the lockstep grid must produce, and a `--clock` replay delivers
 every message of a topic, in order, to a subscriber in another process."""
 

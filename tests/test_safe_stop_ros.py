@@ -1,4 +1,4 @@
-"""A safe stop that stops (issue 17 item 3) for the reference inputs, on a real lockstep graph.
+"""A safe stop that stops for the reference inputs, on a real lockstep graph.
 
 * A stale ``cmd_vel``: the robot drives on velocity commands, the commands stop; it must be
   below 0.05 m/s within 3 s of the command going stale, then hold within 0.1 m, upright and
