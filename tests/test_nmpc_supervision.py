@@ -311,3 +311,22 @@ def test_a_stop_for_lost_obstacles_reports_its_pause_when_released():
     stop.update([StopCause.CMD_VEL_STALE], 11 * NS, np.zeros(10))
     stop.update([], 12 * NS, np.zeros(10))
     assert stop.pause_ns == 0
+
+
+def test_a_path_paused_by_an_obstacle_loss_is_judged_by_its_postponed_end():
+    stop = SafeStop(SafeStopConfig(deceleration=0.5, hold_clearance=0.1, obstacle_margin=0.02))
+    end = (12 * NS, np.array([2.0, 0.0]))
+    assert stop.paused_end(end, 5 * NS) == end                   # no stop: the path's own end
+    stop.update([StopCause.OBSTACLES_LOST], 3 * NS, _x(1.0, 0.0))
+    # the obstacles return at 16.7 s, beyond the path's 12 s: the loss (13.7 s so far) moves
+    # the end to 25.7 s, so the path is not past its end and does not expire
+    back = int(16.7 * NS)
+    postponed = stop.paused_end(end, back)
+    assert postponed[0] == 12 * NS + back - 3 * NS
+    assert not PathExpiry(0.1, 0.5).check(postponed, back, _x(1.0, 0.0))
+    assert PathExpiry(0.1, 0.5).check(end, back, _x(1.0, 0.0))  # judged by the old end: expired
+    assert stop.paused_end(None, back) is None
+    # a stop for another cause (a stale cmd_vel) does not pause the path
+    stale = SafeStop(SafeStopConfig(deceleration=0.5, hold_clearance=0.1, obstacle_margin=0.02))
+    stale.update([StopCause.CMD_VEL_STALE], 3 * NS, _x(1.0, 0.0))
+    assert stale.paused_end(end, back) == end

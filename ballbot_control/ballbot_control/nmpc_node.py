@@ -297,13 +297,8 @@ class NmpcNode(Node):
             causes.append(StopCause.OBSTACLES_LOST)
         if self.reference.kind == "stop":
             causes.append(StopCause.CMD_VEL_STALE)
-        # a path paused by the loss resumes later (SafeStop.pause_ns): not judged meanwhile,
-        # and on the instant the obstacles return it is judged by its postponed end, which
-        # _solve sets right after (a loss longer than the path's timing left must not turn
-        # into an expired path)
-        end = self.reference.timed_end
-        if end is not None and self.safe_stop.causes == (StopCause.OBSTACLES_LOST,):
-            end = (end[0] + int(estimate.stamp_ns) - self.safe_stop.since_ns, end[1])
+        # a path paused by the loss is not judged meanwhile (it resumes later)
+        end = self.safe_stop.paused_end(self.reference.timed_end, estimate.stamp_ns)
         if not self.watch.lost and self.expiry.check(end, estimate.stamp_ns, estimate.x):
             causes.append(StopCause.PATH_EXPIRED)
         return causes

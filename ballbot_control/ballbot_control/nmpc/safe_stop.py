@@ -192,6 +192,18 @@ class SafeStop:
             return ""
         return ", ".join(c.value for c in self.causes) + f" at {self.since_ns} ns"
 
+    def paused_end(self, end, t_ns: int):
+        """The end (last stamp [ns], last pose) a timed path is to be judged by at ``t_ns``.
+
+        While a stop caused only by the loss of the obstacle picture lasts, the path is paused
+        and resumes that much later (:attr:`pause_ns`): on the instant the obstacles return,
+        before the path is postponed, its end is already moved by the pause so far. A loss
+        longer than the path's remaining timing must not turn into an expired path.
+        """
+        if end is None or self.causes != (StopCause.OBSTACLES_LOST,):
+            return end
+        return (int(end[0]) + int(t_ns) - self.since_ns, end[1])
+
     @property
     def fault(self) -> bool:
         """A cause that is a fault (reported as the brake_and_hold fallback), not a command."""
