@@ -87,3 +87,84 @@ class QpBackend:
             sol = self.backup_qp(**args)
             stats = self.backup_qp.stats()
         return sol, stats
+
+
+class BufferedQp:
+    """The QP called on preallocated memory: one compiled data call, then the plugin, no copies.
+
+    ``qp_function(w, p) -> (a, g, lba, uba, lbx, ubx)`` (a layout's QP data, in the QP's order;
+    ``a`` the constraint Jacobian's nonzeros) writes straight into the plugin's input arrays
+    through CasADi's ``Function.buffer()``; the plugin reads them and writes ``x``, ``lam_a``,
+    ``lam_x`` into arrays of its own. The Hessian's nonzeros and the zero primal start are set
+    once. Against a plain call this skips the per-call conversion of every argument to a
+    ``DM`` (and the sparsity projection of ``a``) and of every result back to numpy.
+
+    Parameters
+    ----------
+    backend : QpBackend
+        Its plugin is called through the buffer; its backup (if any) by a plain call when the
+        plugin fails, as :meth:`QpBackend.solve` does.
+    layout
+        ``hessian`` (casadi.DM), ``n_w``, ``n_g``.
+    qp_function : casadi.Function
+        ``(w (nw,), p) -> (a, g, lba, uba, lbx, ubx)``.
+    """
+
+    _DATA = ("a", "g", "lba", "uba", "lbx", "ubx")
+
+    def __init__(self, backend: QpBackend, layout, qp_function: casadi.Function):
+        self.backend = backend
+        qp = backend.qp
+        self.args = {name: np.zeros(qp.nnz_in(name)) for name in qp.name_in()}
+        self.results = {name: np.zeros(qp.nnz_out(name)) for name in qp.name_out()}
+        self.args["h"][:] = np.asarray(layout.hessian.nonzeros(), dtype=float)
+        self._qp_args = [memoryview(self.args[name]) for name in qp.name_in()]
+        self._qp_results = [memoryview(self.results[name]) for name in qp.name_out()]
+        if [qp_function.nnz_out(i) for i in range(6)] != [self.args[k].size for k in self._DATA]:
+            raise ValueError("qp_function's outputs do not match the QP's inputs")
+        self.w = np.zeros(qp_function.nnz_in(0))
+        self.p = np.zeros(qp_function.nnz_in(1))
+        self._data_buffer, self._data_eval = qp_function.buffer()
+        self._data_buffer.set_arg(0, memoryview(self.w))
+        self._data_buffer.set_arg(1, memoryview(self.p))
+        for i, name in enumerate(self._DATA):
+            self._data_buffer.set_res(i, memoryview(self.args[name]))
+
+    def set_parameters(self, p: np.ndarray) -> None:
+        """The parameter vector of the following :meth:`solve` calls."""
+        self.p[:] = p
+
+    def warm_start(self, lam_a: np.ndarray, lam_x: np.ndarray) -> None:
+        """Multipliers the next QP starts from (the QP's order)."""
+        self.args["lam_a0"][:] = lam_a
+        self.args["lam_x0"][:] = lam_x
+
+    def solve(self, w: np.ndarray):
+        """The QP at the iterate ``w``: ``(x, lam_a, lam_x, stats)``, arrays reused by the next call."""
+        self.w[:] = w
+        self._data_eval()
+        # a fresh buffer per call: a buffer kept from call to call returned wrong solutions from
+        # its second QP on (hpipm, CasADi 3.8.2; measured: infeasible x, "success"), a new one
+        # gives the plain call's solution bit for bit and costs about 0.1 ms
+        buffer, evaluate = self.backend.qp.buffer()
+        for i, view in enumerate(self._qp_args):
+            buffer.set_arg(i, view)
+        for i, view in enumerate(self._qp_results):
+            buffer.set_res(i, view)
+        evaluate()
+        stats = buffer.stats()
+        x = self.results["x"]
+        if self.backend.backup_qp is not None and (
+                not stats.get("success", False) or not np.all(np.isfinite(x))):
+            self.backend.backup_solves += 1
+            qp = self.backend.qp
+            args = {k: self.args[k] for k in ("g", "lba", "uba", "lbx", "ubx", "x0")}
+            args.update(h=casadi.DM(qp.sparsity_in("h"), self.args["h"]),
+                        a=casadi.DM(qp.sparsity_in("a"), self.args["a"]),
+                        lam_a0=np.zeros(self.backend.n_g), lam_x0=np.zeros(self.backend.n_w))
+            sol = self.backend.backup_qp(**args)
+            stats = self.backend.backup_qp.stats()
+            return (np.asarray(sol["x"]).ravel(), np.asarray(sol["lam_a"]).ravel(),
+                    np.asarray(sol["lam_x"]).ravel(), stats)
+        return x, self.results["lam_a"], self.results["lam_x"], stats
+

@@ -31,7 +31,7 @@ import casadi
 import numpy as np
 
 from ballbot_control.nmpc import cbf
-from ballbot_control.nmpc.qp_backend import QpBackend
+from ballbot_control.nmpc.qp_backend import BufferedQp, QpBackend
 from ballbot_msgs_py.codegen_cache import compiled
 from ballbot_sim.dynamics import N_Q, N_U, N_X
 
@@ -123,6 +123,17 @@ class QpLayout:
         """``(g, lba, uba, lbx, ubx)`` of the QP in ``dw`` at the iterate ``w``, in the QP's order."""
         return self._qp_data(w, p, x0, xs, x_next, c)
 
+    def qp_data_symbolic(self, w, p, x_next, c):
+        """:meth:`qp_data` as CasADi expressions of ``w`` (nw,), ``p`` and the mapped stage outputs
+        ``x_next`` (10, N), ``c`` (M, N): the same arithmetic, compiled with the stage function."""
+        pr, n = self.problem, self.n
+        states = casadi.reshape(w[:N_X * (n + 1)], N_X, n + 1)
+        slacks = casadi.reshape(w[pr.i_s.ravel().tolist()], self.m, n)
+        soft_slacks = casadi.reshape(w[pr.i_t.ravel().tolist()], pr.i_t.shape[1], n)
+        soft_val = (casadi.mtimes(casadi.DM(pr.soft_coef), states[:, 1:])
+                    + casadi.mtimes(casadi.DM(pr.soft_slack_coef), soft_slacks))   # (R, N)
+        return self._qp_data_symbolic(w, p, states, x_next, c + slacks, soft_val)
+
     def to_problem_order(self, dw_qp: np.ndarray) -> np.ndarray:
         """A QP step in the problem's variable order."""
         return self._to_problem_order(dw_qp)
@@ -145,6 +156,15 @@ class DenseLayout(QpLayout):
         g.append(pr.soft_values(w))
         g = np.concatenate(g)
         return self.grad(w, p), pr.lbg - g, pr.ubg - g, pr.lbw - w, pr.ubw - w
+
+    def _qp_data_symbolic(self, w, p, states, x_next, cbf_val, soft_val):
+        pr = self.problem
+        g = [states[:, 0] - p[0:N_X], casadi.vec(states[:, 1:] - x_next)]
+        if self.m:
+            g.append(casadi.vec(cbf_val))
+        g = casadi.vertcat(*g, casadi.vec(soft_val))
+        return (self.grad(w, p), casadi.DM(pr.lbg) - g, casadi.DM(pr.ubg) - g,
+                casadi.DM(pr.lbw) - w, casadi.DM(pr.ubw) - w)
 
     def _to_problem_order(self, dw_qp: np.ndarray) -> np.ndarray:
         """The QP's step in the problem's variable order (the same order here)."""
@@ -238,7 +258,7 @@ class RtiSolver:
 
     name = "sqp_rti"
 
-    def __init__(self, problem, cfg, layout: QpLayout | None = None):
+    def __init__(self, problem, cfg, layout: QpLayout | None = None, fused: bool = True):
         pr = self.problem = problem
         n, m = pr.n, pr.m
         self.n, self.m = n, m
@@ -246,22 +266,42 @@ class RtiSolver:
         stage = stage_sensitivity(pr.model, pr.dt, m, pr.gamma)
         mapped = stage.map(n)
         name = f"nmpc_rti_{n}x{int(round(pr.dt * 1e6))}us_{m}obs"
-        xm = casadi.MX.sym("X", N_X, n)
-        um = casadi.MX.sym("U", N_U, n)
-        dm = casadi.MX.sym("d", N_Q)
-        sm = casadi.MX.sym("slots", cbf.SLOT_SIZE * m)
         taus = casadi.DM(np.arange(n) * pr.dt).T
-        x_next, a_d, b_d, c, cx, cu = mapped(xm, um, casadi.mtimes(dm, casadi.DM(pr.d_scale).T),
-                                             casadi.repmat(sm, 1, n), taus)
-        a_qp = casadi.MX(self.layout.a_sparsity, self.layout.jacobian_values(a_d, b_d, cx, cu))
-        fn = casadi.Function(name, [xm, um, dm, sm], [x_next, c, a_qp])
-        self.stages = compiled(fn, enabled=cfg.compile)
         self.h = self.layout.hessian
         self.backend = QpBackend(cfg.qp_solver, self.layout)
         self.iterations = cfg.sqp_iterations
         self.initial_iterations = cfg.initial_sqp_iterations
         self.lam_a = np.zeros(self.layout.n_g)
         self.lam_x = np.zeros(pr.nw)
+        self.fused = fused
+        if fused:
+            # one compiled call emits exactly the QP's arrays, written into the QP's own input
+            # buffers; the QP is then called on them (qp_backend.BufferedQp)
+            w = casadi.MX.sym("w", pr.nw)
+            p = casadi.MX.sym("p", pr.np_)
+            states = casadi.reshape(w[:N_X * (n + 1)], N_X, n + 1)
+            inputs = casadi.reshape(w[N_X * (n + 1):N_X * (n + 1) + N_U * n], N_U, n)
+            d = p[N_X:N_X + N_Q]
+            slots = p[N_X + N_Q + N_X * (n + 1):]
+            x_next, a_d, b_d, c, cx, cu = mapped(
+                states[:, :n], inputs, casadi.mtimes(d, casadi.DM(pr.d_scale).T),
+                casadi.repmat(slots, 1, n), taus)
+            a_nz = self.layout.jacobian_values(a_d, b_d, cx, cu)
+            outs = [a_nz, *self.layout.qp_data_symbolic(w, p, x_next, c)]
+            fn = casadi.Function(f"{name}_{self.layout.name}_qp", [w, p],
+                                 [casadi.densify(out) for out in outs])
+            self.qp_function = compiled(fn, enabled=cfg.compile)
+            self.buffered = BufferedQp(self.backend, self.layout, self.qp_function)
+            return
+        xm = casadi.MX.sym("X", N_X, n)
+        um = casadi.MX.sym("U", N_U, n)
+        dm = casadi.MX.sym("d", N_Q)
+        sm = casadi.MX.sym("slots", cbf.SLOT_SIZE * m)
+        x_next, a_d, b_d, c, cx, cu = mapped(xm, um, casadi.mtimes(dm, casadi.DM(pr.d_scale).T),
+                                             casadi.repmat(sm, 1, n), taus)
+        a_qp = casadi.MX(self.layout.a_sparsity, self.layout.jacobian_values(a_d, b_d, cx, cu))
+        fn = casadi.Function(name, [xm, um, dm, sm], [x_next, c, a_qp])
+        self.stages = compiled(fn, enabled=cfg.compile)
 
     @property
     def backup_solves(self) -> int:
@@ -269,30 +309,43 @@ class RtiSolver:
         return self.backend.backup_solves
 
     def solve(self, w0, p, first: bool):
-        pr, n, m = self.problem, self.n, self.m
+        """``iters`` Gauss-Newton steps from ``w0``; returns ``(w, ok, status, iterations)``."""
         w = np.array(w0, dtype=float)
         iters = self.initial_iterations if first else self.iterations
         ok, status = iters > 0, "no iterations" if iters <= 0 else "ok"
         done = 0
-        x0 = p[0:N_X]
-        d = p[N_X:N_X + N_Q]
-        slots = p[N_X + N_Q + N_X * (n + 1):]
+        if self.fused:
+            self.buffered.set_parameters(p)
         for _ in range(iters):
-            xs = w[pr.ix]                       # (N+1, 10)
-            us = w[pr.iu]                       # (N, 3)
-            x_next, c, a = self.stages(xs[:n].T, us.T, d, slots)
-            grad, lba, uba, lbx, ubx = self.layout.qp_data(w, p, x0, xs, np.asarray(x_next), c)
-            sol, stats = self.backend.solve(dict(
-                h=self.h, g=grad, a=a, lba=lba, uba=uba, lbx=lbx, ubx=ubx,
-                x0=np.zeros(pr.nw), lam_a0=self.lam_a, lam_x0=self.lam_x))
-            dw = self.layout.to_problem_order(np.asarray(sol["x"]).ravel())
+            if self.fused:
+                sol_x, lam_a, lam_x, stats = self.buffered.solve(w)
+            else:
+                sol_x, lam_a, lam_x, stats = self._reference_qp(w, p)
+            dw = self.layout.to_problem_order(sol_x)
             done += 1
             if not stats.get("success", False) or not np.all(np.isfinite(dw)):
                 ok, status = False, f"qp failed: {stats.get('return_status', 'unknown')}"
                 break
             w = w + dw
-            self.lam_a = np.asarray(sol["lam_a"]).ravel()
-            self.lam_x = np.asarray(sol["lam_x"]).ravel()
+            self.lam_a, self.lam_x = lam_a.copy(), lam_x.copy()
+            if self.fused:
+                self.buffered.warm_start(self.lam_a, self.lam_x)
             if first and np.max(np.abs(dw)) < 1e-7:
                 break
         return w, ok, status, done
+
+    def _reference_qp(self, w, p):
+        """The QP at ``w`` through the separate stage function, numpy QP data and a plain call."""
+        pr, n = self.problem, self.n
+        x0 = p[0:N_X]
+        d = p[N_X:N_X + N_Q]
+        slots = p[N_X + N_Q + N_X * (n + 1):]
+        xs = w[pr.ix]                       # (N+1, 10)
+        us = w[pr.iu]                       # (N, 3)
+        x_next, c, a = self.stages(xs[:n].T, us.T, d, slots)
+        grad, lba, uba, lbx, ubx = self.layout.qp_data(w, p, x0, xs, np.asarray(x_next), c)
+        sol, stats = self.backend.solve(dict(
+            h=self.h, g=grad, a=a, lba=lba, uba=uba, lbx=lbx, ubx=ubx,
+            x0=np.zeros(pr.nw), lam_a0=self.lam_a, lam_x0=self.lam_x))
+        return (np.asarray(sol["x"]).ravel(), np.asarray(sol["lam_a"]).ravel(),
+                np.asarray(sol["lam_x"]).ravel(), stats)

@@ -133,5 +133,19 @@ class StageWiseLayout(QpLayout):
         grad = np.asarray(self.grad(w, p)).ravel()[vo]
         return grad, lba, uba, lbx, ubx
 
+    def _qp_data_symbolic(self, w, p, states, x_next, cbf_val, soft_val):
+        pr, n, m, r = self.problem, self.n, self.m, self.problem.n_soft
+        gap = states[:, 1:] - x_next                               # (10, N)
+        shift = casadi.mtimes(casadi.DM(pr.soft_coef), gap)        # (R, N)
+        soft_lb = casadi.DM(pr.soft_lb.reshape(n, r).T) - soft_val + shift
+        soft_ub = casadi.DM(pr.soft_ub.reshape(n, r).T) - soft_val + shift
+        lba = casadi.vec(casadi.vertcat(gap, -cbf_val, soft_lb))    # rows stage by stage
+        uba = casadi.vec(casadi.vertcat(gap, casadi.DM.inf(m, n), soft_ub))
+        vo = self.var_order[N_X:].tolist()                         # x_0 is fixed
+        fixed = p[0:N_X] - states[:, 0]
+        lbx = casadi.vertcat(fixed, (casadi.DM(pr.lbw) - w)[vo])
+        ubx = casadi.vertcat(fixed, (casadi.DM(pr.ubw) - w)[vo])
+        return self.grad(w, p)[self.var_order.tolist()], lba, uba, lbx, ubx
+
     def _to_problem_order(self, dw_qp: np.ndarray) -> np.ndarray:
         return dw_qp[self.var_pos]
