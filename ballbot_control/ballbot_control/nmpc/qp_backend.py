@@ -118,6 +118,7 @@ class BufferedQp:
         self.args = {name: np.zeros(qp.nnz_in(name)) for name in qp.name_in()}
         self.results = {name: np.zeros(qp.nnz_out(name)) for name in qp.name_out()}
         self.args["h"][:] = np.asarray(layout.hessian.nonzeros(), dtype=float)
+        self._qp_buffer, self._qp_eval = qp.buffer()
         self._qp_args = [memoryview(self.args[name]) for name in qp.name_in()]
         self._qp_results = [memoryview(self.results[name]) for name in qp.name_out()]
         if [qp_function.nnz_out(i) for i in range(6)] != [self.args[k].size for k in self._DATA]:
@@ -125,10 +126,18 @@ class BufferedQp:
         self.w = np.zeros(qp_function.nnz_in(0))
         self.p = np.zeros(qp_function.nnz_in(1))
         self._data_buffer, self._data_eval = qp_function.buffer()
-        self._data_buffer.set_arg(0, memoryview(self.w))
-        self._data_buffer.set_arg(1, memoryview(self.p))
-        for i, name in enumerate(self._DATA):
-            self._data_buffer.set_res(i, memoryview(self.args[name]))
+        self._data_args = [memoryview(self.w), memoryview(self.p)]
+        self._data_results = [memoryview(self.args[name]) for name in self._DATA]
+
+    @staticmethod
+    def _point(buffer, args, results) -> None:
+        """Point ``buffer`` at the arrays again before each call: a CasADi function may use its
+        argument and result pointer arrays as scratch (hpipm's does: a buffer pointed once
+        solved its second QP from wrong data, measured), so they are stale after a call."""
+        for i, view in enumerate(args):
+            buffer.set_arg(i, view)
+        for i, view in enumerate(results):
+            buffer.set_res(i, view)
 
     def set_parameters(self, p: np.ndarray) -> None:
         """The parameter vector of the following :meth:`solve` calls."""
@@ -142,17 +151,11 @@ class BufferedQp:
     def solve(self, w: np.ndarray):
         """The QP at the iterate ``w``: ``(x, lam_a, lam_x, stats)``, arrays reused by the next call."""
         self.w[:] = w
+        self._point(self._data_buffer, self._data_args, self._data_results)
         self._data_eval()
-        # a fresh buffer per call: a buffer kept from call to call returned wrong solutions from
-        # its second QP on (hpipm, CasADi 3.8.2; measured: infeasible x, "success"), a new one
-        # gives the plain call's solution bit for bit and costs about 0.1 ms
-        buffer, evaluate = self.backend.qp.buffer()
-        for i, view in enumerate(self._qp_args):
-            buffer.set_arg(i, view)
-        for i, view in enumerate(self._qp_results):
-            buffer.set_res(i, view)
-        evaluate()
-        stats = buffer.stats()
+        self._point(self._qp_buffer, self._qp_args, self._qp_results)
+        self._qp_eval()
+        stats = self._qp_buffer.stats()
         x = self.results["x"]
         if self.backend.backup_qp is not None and (
                 not stats.get("success", False) or not np.all(np.isfinite(x))):
