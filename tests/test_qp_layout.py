@@ -64,3 +64,30 @@ def test_hpipm_needs_the_stage_structure():
     backend = QpBackend("hpipm", StageWiseLayout(ctrl.problem))
     assert backend.backup_qp is not None and backend.backup_solves == 0
     assert QpBackend("piqp", DenseLayout(ctrl.problem)).backup_qp is None
+
+
+@pytest.mark.parametrize("layout_cls, plugin", [(StageWiseLayout, "hpipm"), (DenseLayout, "piqp")])
+def test_one_compiled_call_and_buffers_give_the_reference_steps(layout_cls, plugin):
+    """The default QP path (one compiled function writing the QP's arrays into the plugin's
+    buffers) against the plain one (stage function, numpy QP data, plain plugin call): the
+    same QPs, so the same torques to rounding, over steps that warm-start each other."""
+    cfg = NmpcConfig(qp_solver=plugin)
+    ctrl = Nmpc(cfg, MODEL)
+    solvers = {fused: RtiSolver(ctrl.problem, cfg, layout_cls(ctrl.problem), fused=fused)
+               for fused in (True, False)}
+    x = np.r_[0.1, 0, 0, np.radians(3), 0, 0.2, 0, 0, 0, 0]
+    ref = from_waypoints([[0.0, 0.0], [3.0, 3.0]], 0.3536)
+    obstacle = [ObstacleEstimate(0, np.array([0.45, 0.3]), np.zeros(2), 0.2, 0)]
+    torques = {}
+    for fused, solver in solvers.items():
+        ctrl.reset()
+        ctrl.solver = solver
+        out = []
+        for k in range(4):
+            res = ctrl.step(StateEstimate(k * CONTROL_NS, x), ref, obstacle)
+            assert res.success and res.fallback == "none", res.status
+            out.append(res.inputs)
+        torques[fused] = np.array(out)
+    assert solvers[True].fused and not solvers[False].fused
+    assert np.max(np.abs(torques[False][:, 0])) > 0.05  # the steps do something
+    np.testing.assert_allclose(torques[True], torques[False], rtol=0, atol=1e-9)
