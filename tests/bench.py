@@ -17,7 +17,7 @@ from pathlib import Path
 
 from tests.ros_harness import isolate_environment
 
-AREAS = ("sim", "eso", "nmpc", "obstacles", "bag", "messaging", "closed_loop", "foxglove")
+AREAS = ("sim", "eso", "nmpc", "nmpc_qp", "obstacles", "bag", "messaging", "closed_loop", "foxglove")
 #: Areas run only when named with --only: IPOPT's JIT build of the exact Hessian alone took over
 #: 15 minutes on this 2-core machine under load, too long for every `make bench`.
 EXTRA_AREAS = ("nmpc_baselines",)

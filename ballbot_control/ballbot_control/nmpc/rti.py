@@ -14,8 +14,17 @@ Why it is fast
 * The stage function (next state, its Jacobians, CBF residuals and their gradients) is mapped
   over the horizon and compiled with :func:`ballbot_msgs_py.codegen_cache.compiled` (cached ``.so``).
 * The cost is quadratic, so its Hessian is constant and exact; the QP Jacobian has a fixed
-  sparsity, filled in numpy through a precomputed permutation; the QP is solved by a CasADi
-  conic plugin warm-started with the previous multipliers.
+  sparsity (its nonzeros a CasADi expression of the stage sensitivities); the QP is solved by a
+  CasADi conic plugin warm-started with the previous multipliers.
+* One compiled call per iteration: the stage function, the Jacobian's nonzeros, the gradient
+  and every bound (:meth:`QpLayout.qp_data_symbolic`) are one function of ``(w, p)`` whose
+  outputs are exactly the plugin's inputs; both are called through CasADi's
+  ``Function.buffer()`` on preallocated arrays
+  (:class:`~ballbot_control.nmpc.qp_backend.BufferedQp`), so no argument or result is
+  converted. Measured on the paper_static loop (``python -m tests.bench --only nmpc_qp``, CPU
+  time, loaded machine): solve 2.79 -> 2.19 ms for the one call, -> 1.52 ms with the buffers;
+  the plans agree with the plain path (``fused=False``: separate stage function, QP data in
+  numpy, plain plugin call) to 1e-10 N m (N = 10) and 2e-9 N m (N = 20).
 
 Two objects make the QP, and :class:`RtiSolver` only drives them: a *layout*
 (:class:`QpLayout`: where each variable and row stands; :class:`DenseLayout` here, the
