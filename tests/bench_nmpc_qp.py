@@ -90,9 +90,10 @@ def lockstep(controllers: dict[str, Nmpc], model, duration: float) -> dict:
     figures = {}
     for name in names:
         c, w = np.array(cpu[name][1:]) * 1e3, np.array(wall[name][1:]) * 1e3
-        figures[name] = {"cpu_median_ms": float(np.median(c)), "cpu_p95_ms": float(np.percentile(c, 95)),
-                         "wall_median_ms": float(np.median(w)), "wall_p95_ms": float(np.percentile(w, 95)),
-                         "max_du_Nm": du[name], "fallbacks": fallbacks[name], "steps": int(c.size)}
+        figures[name] = {
+            "cpu_median_ms": float(np.median(c)), "cpu_p95_ms": float(np.percentile(c, 95)),
+            "wall_median_ms": float(np.median(w)), "wall_p95_ms": float(np.percentile(w, 95)),
+            "max_du_Nm": du[name], "fallbacks": fallbacks[name], "steps": int(c.size)}
     return figures
 
 
@@ -108,8 +109,8 @@ def run(quick: bool = False) -> dict:
             figures[f"N{cfg.stages}_{name}"] = fig
             rows.append((cfg.stages, name, fig))
     figures["load_after"] = os.getloadavg()[0]
-    print("| N | QP path | CPU median / p95 [ms] | wall median / p95 [ms] | max |du| vs reference [N m] "
-          "| fallbacks |")
+    print("| N | QP path | CPU median / p95 [ms] | wall median / p95 [ms] "
+          "| max du vs reference [N m] | fallbacks |")
     print("|---|---|---|---|---|---|")
     for n, name, f in rows:
         print(f"| {n} | {name} | {f['cpu_median_ms']:.2f} / {f['cpu_p95_ms']:.2f} | "

@@ -149,7 +149,10 @@ class BufferedQp:
         self.args["lam_x0"][:] = lam_x
 
     def solve(self, w: np.ndarray):
-        """The QP at the iterate ``w``: ``(x, lam_a, lam_x, stats)``, arrays reused by the next call."""
+        """The QP at the iterate ``w``: ``(x, lam_a, lam_x, stats)``.
+
+        The arrays are the buffers' own, overwritten by the next call.
+        """
         self.w[:] = w
         self._point(self._data_buffer, self._data_args, self._data_results)
         self._data_eval()
