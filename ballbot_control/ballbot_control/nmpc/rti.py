@@ -22,9 +22,9 @@ Why it is fast
   ``Function.buffer()`` on preallocated arrays
   (:class:`~ballbot_control.nmpc.qp_backend.BufferedQp`), so no argument or result is
   converted. Measured on the paper_static loop (``python -m tests.bench --only nmpc_qp``, CPU
-  time, loaded machine): solve 2.79 -> 2.19 ms for the one call, -> 1.52 ms with the buffers;
-  the plans agree with the plain path (``fused=False``: separate stage function, QP data in
-  numpy, plain plugin call) to 1e-10 N m (N = 10) and 2e-9 N m (N = 20).
+  time of the step, N = 10, shared machine): 2.86 ms median before, 2.32 ms with the one call,
+  1.82 ms with the buffers too; the torques agree with the plain path (``fused=False``: the
+  separate stage function, QP data in numpy, plain plugin call) to 6e-11 N m (7e-9 at N = 20).
 
 Two objects make the QP, and :class:`RtiSolver` only drives them: a *layout*
 (:class:`QpLayout`: where each variable and row stands; :class:`DenseLayout` here, the
