@@ -73,6 +73,8 @@ from ballbot_sim.sim_core import SimConfig, SimCore
 
 NODE_NAME = "sim_node"
 WARN_INTERVAL_S = 1.0
+#: Wall seconds the last messages get to be acknowledged before the sim exits (see _stop).
+FINAL_ACK_WAIT_S = 0.2
 _REASON_KEY = re.compile(r"\[.*\]|[-+]?\d[\d.e+-]*")  # a reason without its numbers and name lists
 
 
@@ -335,11 +337,16 @@ class SimNode(Node):
         for timer in (self._rt_timer, self._resend_timer, self._start_timer):
             if timer is not None:
                 timer.cancel()
-        # let reliable subscribers acknowledge the last messages (bounded: 1 wall s in all)
-        deadline = time.monotonic() + 1.0
-        for pub in [self._diag_pub, *self._gt_state_pubs, *self._joint_pubs, *self._gt_odom_pubs,
-                    *self._meas_pubs,
-                    self._clock_pub]:
+        # Give reliable subscribers a moment to acknowledge the last messages, bounded by
+        # FINAL_ACK_WAIT_S in all. The messages went out at publication (the monitor holds the
+        # last ground truth within milliseconds); their acknowledgement waits for each writer's
+        # next periodic heartbeat, as the Fast DDS of this rclpy sends none from
+        # wait_for_all_acked (period 3 s). The former 1 s budget timed out in every run
+        # (measured: ground truth, measurement and diagnostics unacknowledged after 1 s) and
+        # cost each run that second.
+        deadline = time.monotonic() + FINAL_ACK_WAIT_S
+        for pub in [*self._gt_state_pubs, *self._joint_pubs, *self._gt_odom_pubs,
+                    *self._meas_pubs, self._clock_pub, self._diag_pub]:
             left = max(deadline - time.monotonic(), 0.0)
             pub.wait_for_all_acked(rclpy.duration.Duration(nanoseconds=int(left * 1e9)))
         rclpy.try_shutdown()

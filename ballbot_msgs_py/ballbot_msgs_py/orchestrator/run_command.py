@@ -286,7 +286,7 @@ def _run(scenario, scenario_path, duration, options, env, out_dir, log_dir, stop
     from ballbot_msgs_py.orchestrator.run_monitor import RunMonitor
 
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
-    monitor = RunMonitor(scenario, Path(scenario_path).read_text())
+    monitor = RunMonitor(scenario, Path(scenario_path).read_text(), truth_now=False)
     # the EventsExecutor: the monitor took 30 % of a core on the single-threaded one, next to
     # nodes that need the CPU (2 cores here)
     executor = make_executor()
@@ -330,19 +330,21 @@ def _run(scenario, scenario_path, duration, options, env, out_dir, log_dir, stop
                     nodes.append(sup.start(name, node_argv(node, spec.namespace, options,
                                                            scenario_path, duration, others,
                                                            scenario)))
-        # Controllers and ESOs first (the controllers hold their plans, and discovery between
-        # ESO and controller is done before sim time starts: an ESO started after the sim
-        # once left t = 0 unanswered for 2.5 s), then the sim. The sim also waits for the
-        # monitor and the recorder (min_ground_truth_subscribers), and re-sends t = 0 until
-        # the chain answers.
+        # Every node at once: their start-up (imports, loading the compiled functions) overlaps.
+        # Sim time starts only when the graph is ready, though: the sim waits for its
+        # ground-truth subscribers (min_ground_truth_subscribers), and the monitor subscribes
+        # once each controller holds its plan and each ESO is up (an ESO discovered after t = 0
+        # once left t = 0 unanswered for 2.5 s). The sim also waits for the recorder and every
+        # /clock subscriber, and re-sends t = 0 until the chain answers.
+        sim = None
         if failure is None:
             start_nodes(("obstacles_node", "nmpc_node", "eso_node"))
-            failure = wait_ready(monitor, scenario, sup, stop, deadline)
-        sim = None
-        if failure is None and stop.signum is None:
             sim = sup.start("sim_node", node_argv("sim_node", "", options, scenario_path,
                                                   duration, scenario=scenario))
             nodes.append(sim)
+            failure = wait_ready(monitor, scenario, sup, stop, deadline)
+        if failure is None and stop.signum is None:
+            monitor.subscribe_truth()
             t_sim_start = time.monotonic()
             _say(options, f"run {scenario.name}: {len(sup.children)} processes, "
                           f"{duration:g} s of sim time, "
@@ -350,7 +352,7 @@ def _run(scenario, scenario_path, duration, options, env, out_dir, log_dir, stop
                           f"{options.domain_id}; logs in {log_dir}")
             failure = _watch(monitor, sup, sim, stop, options, deadline)
         interrupted = stop.signum is not None and failure is None
-        time.sleep(0.3)                     # let the last ground truth arrive
+        _await_last_truth(monitor, duration if sim is not None and failure is None else None)
     finally:
         # Everyone at once (bounded exit time); the recorder gets longer to finalize the bag.
         sup.stop_all(timeout=1.5, order=list(reversed(nodes)) + ([recorder] if recorder else []),
@@ -388,6 +390,20 @@ def _run(scenario, scenario_path, duration, options, env, out_dir, log_dir, stop
                "stopped" + (", bag finalized" if options.bag else ""), file=sys.stderr)
         return EXIT_INTERRUPTED
     return EXIT_OK
+
+
+#: Wall seconds the last ground truth gets to reach the monitor once the sim has exited.
+LAST_TRUTH_WAIT_S = 0.3
+
+
+def _await_last_truth(monitor, duration: float | None) -> None:
+    """Until the monitor holds the ground truth of t = ``duration`` (the sim acknowledged it
+    before exiting, so it is queued here), at most LAST_TRUTH_WAIT_S; None: the whole wait."""
+    end = time.monotonic() + LAST_TRUTH_WAIT_S
+    while time.monotonic() < end:
+        if duration is not None and monitor.sim_time() >= duration - 1e-6:
+            return
+        time.sleep(0.01)
 
 
 def _isatty(stream) -> bool:
