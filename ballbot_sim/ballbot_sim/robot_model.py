@@ -16,12 +16,31 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from ballbot_sim.dynamics import ModelParams, wheel_directions
 
 BODY_RADIUS = 0.08  # m, display only (the paper gives no body shape)
 WHEEL_WIDTH = 0.02  # m, display only
+
+
+def shortest_arc_quaternion(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(x, y, z, w) of the smallest rotation taking unit vector ``a`` (3,) onto unit ``b`` (3,).
+
+    In numpy rather than scipy's ``Rotation.align_vectors``: importing ``scipy.spatial`` cost
+    every node that loads this module 0.3-0.6 s of start-up. ``a`` and ``b`` must not be
+    opposite (the wheel axles are not).
+    """
+    q = np.concatenate([np.cross(a, b), [1.0 + float(np.dot(a, b))]])
+    return q / np.linalg.norm(q)
+
+
+def quaternion_rpy(quat) -> np.ndarray:
+    """URDF roll, pitch, yaw [rad] (3,) of (x, y, z, w): fixed axes x, then y, then z."""
+    x, y, z, w = (float(v) for v in quat)
+    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
+    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return np.array([roll, pitch, yaw])
 
 
 def fixed_frames(params: ModelParams) -> list[tuple[str, np.ndarray, np.ndarray]]:
@@ -30,8 +49,8 @@ def fixed_frames(params: ModelParams) -> list[tuple[str, np.ndarray, np.ndarray]
               ("body", np.array([0.0, 0.0, params.l / 2]), np.array([0.0, 0.0, 0.0, 1.0]))]
     for i, (n_i, _, m_i) in enumerate(wheel_directions(params), start=1):
         # the wheel's z axis along its axle m_i (a URDF cylinder's axis is its z)
-        rot, _ = Rotation.align_vectors([m_i], [[0.0, 0.0, 1.0]])
-        frames.append((f"wheel_{i}_mount", (params.r_b + params.r_c) * n_i, rot.as_quat()))
+        quat = shortest_arc_quaternion(np.array([0.0, 0.0, 1.0]), np.asarray(m_i, float))
+        frames.append((f"wheel_{i}_mount", (params.r_b + params.r_c) * n_i, quat))
     return frames
 
 
@@ -47,7 +66,7 @@ def urdf(params: ModelParams) -> str:
     lines = ['<?xml version="1.0"?>', '<robot name="ballbot">', '  <link name="base_link"/>']
     wheel = f'<cylinder radius="{params.r_c:g}" length="{WHEEL_WIDTH:g}"/>'
     for child, xyz, quat in fixed_frames(params):
-        rpy = Rotation.from_quat(quat).as_euler("xyz")
+        rpy = quaternion_rpy(quat)
         visual = (f"<visual><geometry>{shapes[child]}</geometry></visual>" if child in shapes
                   else "")
         lines += [f'  <link name="{child}">{visual}</link>',
