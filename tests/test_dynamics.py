@@ -154,3 +154,19 @@ def test_integrator_matches_stepwise_rk4_with_stage_disturbance():
 def test_bad_model_parameters_are_refused_naming_the_key(key, value, needle):
     with pytest.raises(ConfigError, match=needle):
         from_mapping(ModelParams, {key: value}, "model")
+
+
+def test_parametric_integrator_matches_the_model_it_is_given():
+    """One compiled function for every plant: theta given at the call equals the plant built in."""
+    from ballbot_sim.dynamics import ModelParams, parametric_integrator, plant_vector
+    plant = ModelParams(m_a=4.36, l=0.43, J_a=(0.163, 0.17, 0.041), m_b=0.7)
+    fixed = BallbotModel(plant).integrator(1e-3, 5, "paper")
+    free = parametric_integrator(plant.wheel_zenith_deg, 1e-3, 5, "paper")
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        x, u, t0 = 0.3 * rng.normal(size=10), rng.normal(size=3), rng.uniform(0.0, 10.0)
+        np.testing.assert_allclose(np.asarray(free(x, u, t0, plant_vector(plant))).ravel(),
+                                   np.asarray(fixed(x, u, t0)).ravel(), rtol=0, atol=1e-12)
+    x0 = np.full(10, 0.1)
+    nominal = np.asarray(free(x0, np.ones(3), 0.0, plant_vector(ModelParams()))).ravel()
+    assert np.abs(nominal - np.asarray(fixed(x0, np.ones(3), 0.0)).ravel()).max() > 1e-6

@@ -129,6 +129,134 @@ def wheel_directions(params: ModelParams) -> list[tuple[np.ndarray, np.ndarray, 
     return out
 
 
+def _column(values):
+    """A column of constants: a DM for numbers (as the numeric model always built it), an SX of
+    the symbols for a parametric model."""
+    values = list(values)
+    if all(isinstance(v, (int, float)) for v in values):
+        return casadi.DM(values)
+    return casadi.vertcat(*values)
+
+
+def _equations(p, q, qd, u, d):
+    """The equations of motion (10) of the module docstring for parameters ``p``: a ModelParams,
+    or a :class:`_PlantSymbols` whose fields are SX symbols (``wheel_zenith_deg`` stays a number).
+
+    Returns (M, C, G, Q, J, T, V, q_ddot) as SX expressions of q, q_dot, u, d (and the symbols).
+    """
+    rot = rotation_matrix(q[2], q[3], q[4])
+    rot_dot = casadi.reshape(casadi.jtimes(casadi.vec(rot), q, qd), 3, 3)
+    w_body = _vee(rot.T @ rot_dot)
+    w_ball = casadi.vertcat(-qd[1], qd[0], 0) / p.r_b
+    p_b_dot = casadi.vertcat(qd[0], qd[1], 0)
+    p_a = casadi.vertcat(q[0], q[1], 0) + rot @ _column([0, 0, p.l])
+    p_a_dot = casadi.jtimes(p_a, q, qd)
+
+    wheel_axles = np.array([m_i for _, _, m_i in wheel_directions(p)])
+    w_rel = rot.T @ w_ball - w_body
+    psi_dot = p.r_b / p.r_c * (casadi.DM(wheel_axles) @ w_rel)
+    jac_wheel = casadi.jacobian(psi_dot, qd)  # psi_dot is linear in qd
+
+    j_a = casadi.diag(_column(p.J_a))
+    kinetic = (0.5 * p.m_b * casadi.dot(p_b_dot, p_b_dot)
+               + 0.5 * p.J_b * casadi.dot(w_ball, w_ball)
+               + 0.5 * p.m_a * casadi.dot(p_a_dot, p_a_dot)
+               + 0.5 * casadi.dot(w_body, j_a @ w_body)
+               + 0.5 * p.J_c * casadi.dot(psi_dot, psi_dot))
+    potential = p.m_a * p.g * p_a[2]
+
+    mass, _ = casadi.hessian(kinetic, qd)
+    gravity = casadi.gradient(potential, q)
+    # Christoffel symbols: C_ij = sum_k 1/2 (dM_ij/dq_k + dM_ik/dq_j - dM_jk/dq_i) qd_k
+    dmass = [casadi.jacobian(mass[:, j], q) for j in range(N_Q)]  # dmass[j][i, k] = dM_ij/dq_k
+    coriolis = casadi.SX.zeros(N_Q, N_Q)
+    for i in range(N_Q):
+        for j in range(N_Q):
+            acc = 0
+            for k in range(N_Q):
+                acc += 0.5 * (dmass[j][i, k] + dmass[k][i, j] - dmass[j][k, i]) * qd[k]
+            coriolis[i, j] = acc
+    input_matrix = jac_wheel.T
+    bias = coriolis @ qd + gravity
+    qdd = casadi.solve(mass, input_matrix @ u - bias - d)
+    return mass, coriolis, gravity, input_matrix, jac_wheel, kinetic, potential, qdd
+
+
+#: The ModelParams fields a parametric plant takes as its input ``theta``, in this order (J_a is
+#: three entries, so ``theta`` has PLANT_VECTOR_SIZE); wheel_zenith_deg (the geometry) stays fixed.
+PLANT_FIELDS = ("m_a", "m_b", "r_b", "r_c", "J_a", "J_b", "J_c", "l", "g")
+PLANT_VECTOR_SIZE = 11
+
+
+def plant_vector(params: ModelParams) -> np.ndarray:
+    """``theta`` (PLANT_VECTOR_SIZE,) of ``params`` for :func:`parametric_integrator`."""
+    return np.array([v for name in PLANT_FIELDS for v in np.atleast_1d(getattr(params, name))],
+                    dtype=float)
+
+
+@dataclass(frozen=True)
+class _PlantSymbols:
+    """ModelParams' fields as SX symbols (a parametric plant), the geometry as a number."""
+
+    m_a: object
+    m_b: object
+    r_b: object
+    r_c: object
+    J_a: tuple
+    J_b: object
+    J_c: object
+    l: object
+    g: object
+    wheel_zenith_deg: float
+
+
+def parametric_integrator(wheel_zenith_deg: float, dt: float, steps: int,
+                          disturbance: str = "paper") -> casadi.Function:
+    """``F(x[10], u[3], t0, theta[11]) -> x[10]``: :meth:`BallbotModel.integrator` for the plant
+    ``theta`` (:func:`plant_vector`) given at each call instead of built in.
+
+    One compiled function then serves every plant of that geometry: a campaign's plant mismatch
+    (each scenario its own masses and inertias) compiled a new C integrator per scenario, 10-40 s
+    of gcc at the start of every run.
+    """
+    theta = casadi.SX.sym("theta", PLANT_VECTOR_SIZE)
+    p = _PlantSymbols(theta[0], theta[1], theta[2], theta[3], (theta[4], theta[5], theta[6]),
+                      theta[7], theta[8], theta[9], theta[10], float(wheel_zenith_deg))
+    q = casadi.SX.sym("q", N_Q)
+    qd = casadi.SX.sym("qd", N_Q)
+    u = casadi.SX.sym("u", N_U)
+    d = casadi.SX.sym("d", N_Q)
+    qdd = _equations(p, q, qd, u, d)[-1]
+    f = casadi.Function("ballbot_forward_dynamics_plant", [casadi.vertcat(q, qd), u, d, theta],
+                        [casadi.vertcat(qd, qdd)])
+    x = casadi.SX.sym("x", N_X)
+    u = casadi.SX.sym("u", N_U)
+    t0 = casadi.SX.sym("t0")
+    xk = _rk4_steps(lambda xs, us, ds: f(xs, us, ds, theta), x, u, t0, dt, steps, disturbance)
+    name = f"ballbot_plant_rk4_{steps}x{int(round(dt * 1e9))}ns_{disturbance}"
+    return casadi.Function(name, [x, u, t0, theta], [xk], ["x", "u", "t0", "theta"], ["x_next"])
+
+
+def _rk4_steps(f, x, u, t0, dt: float, steps: int, disturbance: str):
+    """``steps`` classical RK4 steps of ``dt`` of ``f(x, u, d)`` from time ``t0``, ``u`` held and
+    D(t) of eq. (26) at each stage time (``"paper"``) or zero (``"none"``)."""
+    if disturbance not in ("paper", "none"):
+        raise ValueError(f"disturbance: expected 'paper' or 'none', got {disturbance!r}")
+
+    def d_at(t):
+        return paper_disturbance_expression(t) if disturbance == "paper" else casadi.DM.zeros(N_Q)
+
+    xk = x
+    for k in range(steps):
+        t = t0 + k * dt
+        k1 = f(xk, u, d_at(t))
+        k2 = f(xk + dt / 2 * k1, u, d_at(t + dt / 2))
+        k3 = f(xk + dt / 2 * k2, u, d_at(t + dt / 2))
+        k4 = f(xk + dt * k3, u, d_at(t + dt))
+        xk = xk + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return xk
+
+
 class BallbotModel:
     """Symbolic and numeric ballbot dynamics for one set of :class:`ModelParams`.
 
@@ -146,49 +274,16 @@ class BallbotModel:
 
     def __init__(self, params: ModelParams | None = None):
         self.params = params or ModelParams()
-        p = self.params
         q = casadi.SX.sym("q", N_Q)
         qd = casadi.SX.sym("qd", N_Q)
         u = casadi.SX.sym("u", N_U)
         d = casadi.SX.sym("d", N_Q)
         x = casadi.vertcat(q, qd)
-
-        rot = rotation_matrix(q[2], q[3], q[4])
-        rot_dot = casadi.reshape(casadi.jtimes(casadi.vec(rot), q, qd), 3, 3)
-        w_body = _vee(rot.T @ rot_dot)
-        w_ball = casadi.vertcat(-qd[1], qd[0], 0) / p.r_b
-        p_b_dot = casadi.vertcat(qd[0], qd[1], 0)
-        p_a = casadi.vertcat(q[0], q[1], 0) + rot @ casadi.DM([0, 0, p.l])
-        p_a_dot = casadi.jtimes(p_a, q, qd)
-
+        (mass, coriolis, gravity, input_matrix, jac_wheel, kinetic, potential,
+         qdd) = _equations(self.params, q, qd, u, d)
         # (3, 3), rows m_i in the body frame
-        self.wheel_axles = np.array([m_i for _, _, m_i in wheel_directions(p)])
-        w_rel = rot.T @ w_ball - w_body
-        psi_dot = p.r_b / p.r_c * (casadi.DM(self.wheel_axles) @ w_rel)
-        jac_wheel = casadi.jacobian(psi_dot, qd)  # psi_dot is linear in qd
-
-        j_a = casadi.diag(casadi.DM(list(p.J_a)))
-        kinetic = (0.5 * p.m_b * casadi.dot(p_b_dot, p_b_dot)
-                   + 0.5 * p.J_b * casadi.dot(w_ball, w_ball)
-                   + 0.5 * p.m_a * casadi.dot(p_a_dot, p_a_dot)
-                   + 0.5 * casadi.dot(w_body, j_a @ w_body)
-                   + 0.5 * p.J_c * casadi.dot(psi_dot, psi_dot))
-        potential = p.m_a * p.g * p_a[2]
-
-        mass, _ = casadi.hessian(kinetic, qd)
-        gravity = casadi.gradient(potential, q)
-        # Christoffel symbols: C_ij = sum_k 1/2 (dM_ij/dq_k + dM_ik/dq_j - dM_jk/dq_i) qd_k
-        dmass = [casadi.jacobian(mass[:, j], q) for j in range(N_Q)]  # dmass[j][i, k] = dM_ij/dq_k
-        coriolis = casadi.SX.zeros(N_Q, N_Q)
-        for i in range(N_Q):
-            for j in range(N_Q):
-                acc = 0
-                for k in range(N_Q):
-                    acc += 0.5 * (dmass[j][i, k] + dmass[k][i, j] - dmass[j][k, i]) * qd[k]
-                coriolis[i, j] = acc
-        input_matrix = jac_wheel.T
+        self.wheel_axles = np.array([m_i for _, _, m_i in wheel_directions(self.params)])
         bias = coriolis @ qd + gravity
-        qdd = casadi.solve(mass, input_matrix @ u - bias - d)
 
         self.forward_dynamics = casadi.Function(
             "ballbot_forward_dynamics", [x, u, d], [casadi.vertcat(qd, qdd)],
@@ -220,24 +315,10 @@ class BallbotModel:
         per-call overhead (about 50 us from Python), so compile it with
         :func:`ballbot_msgs_py.codegen_cache.compiled` for simulation.
         """
-        if disturbance not in ("paper", "none"):
-            raise ValueError(f"disturbance: expected 'paper' or 'none', got {disturbance!r}")
         x = casadi.SX.sym("x", N_X)
         u = casadi.SX.sym("u", N_U)
         t0 = casadi.SX.sym("t0")
-        f = self.forward_dynamics
-
-        def d_at(t):
-            return paper_disturbance_expression(t) if disturbance == "paper" else casadi.DM.zeros(N_Q)
-
-        xk = x
-        for k in range(steps):
-            t = t0 + k * dt
-            k1 = f(xk, u, d_at(t))
-            k2 = f(xk + dt / 2 * k1, u, d_at(t + dt / 2))
-            k3 = f(xk + dt / 2 * k2, u, d_at(t + dt / 2))
-            k4 = f(xk + dt * k3, u, d_at(t + dt))
-            xk = xk + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        xk = _rk4_steps(self.forward_dynamics, x, u, t0, dt, steps, disturbance)
         name = f"ballbot_rk4_{steps}x{int(round(dt * 1e9))}ns_{disturbance}"
         return casadi.Function(name, [x, u, t0], [xk], ["x", "u", "t0"], ["x_next"])
 

@@ -2,8 +2,8 @@
 
 No rclpy here. :class:`SimConfig` is the validated configuration of ``sim_node``;
 :class:`SimCore` holds the state of every hosted plant and advances it one measurement period at a
-time with a batched RK4 CasADi Function (``BallbotModel.integrator``), so a lockstep run depends
-only on the stamped commands it is given.
+time with a batched RK4 CasADi Function (``dynamics.parametric_integrator``, the plant an input
+of it), so a lockstep run depends only on the stamped commands it is given.
 
 Time grid
 ---------
@@ -37,7 +37,7 @@ import numpy as np
 from ballbot_msgs_py.config import require
 from ballbot_msgs_py.stamps import NS_PER_S
 from ballbot_msgs_py.param_specs import ParamDoc, describe
-from ballbot_sim.dynamics import BallbotModel, ModelParams
+from ballbot_sim.dynamics import ModelParams, parametric_integrator, plant_vector
 
 MODES = ("lockstep", "realtime")
 DISTURBANCES = ("paper", "none")
@@ -222,7 +222,7 @@ class SimCore:
     config : SimConfig
     integrator : callable, optional
         ``F(x (10,), u (3,), t0 [s]) -> x`` over one measurement period; default: the model's
-        batched RK4 (``BallbotModel.integrator``), compiled to C when ``config.compile``.
+        batched RK4 (``dynamics.parametric_integrator``), compiled to C when ``config.compile``.
     """
 
     def __init__(self, config: SimConfig, integrators=None):
@@ -323,17 +323,41 @@ def make_integrators(config: SimConfig):
     """``(f_meas, f_ctrl)``: RK4 over one measurement period, and its accumulation over a control
     period (``F(x0, U (3, n), T0 (1, n)) -> X (10, n)``, the states at the n measurement instants).
 
-    Both are compiled to C (cached on disk) when ``config.compile``; each is built on first use.
+    The plant (``config.model``) is an input of the underlying functions
+    (:func:`~ballbot_sim.dynamics.parametric_integrator`), bound here: one compiled function per
+    rate and disturbance serves every plant, so a plant mismatch compiles nothing. Both are
+    compiled to C (cached on disk) when ``config.compile``; each is built on first use.
     """
-    model = BallbotModel(config.model)
     steps = config.measurement_period_ns // config.integration_period_ns
     n = config.control_period_ns // config.measurement_period_ns
-    f_meas = model.integrator(config.integration_period_ns / NS_PER_S, steps, config.disturbance)
+    f_meas = parametric_integrator(config.model.wheel_zenith_deg,
+                                   config.integration_period_ns / NS_PER_S, steps,
+                                   config.disturbance)
     f_ctrl = f_meas.mapaccum(f"{f_meas.name()}_acc{n}", n)
+    theta = plant_vector(config.model)[:, None]
+    # the mapped f_ctrl takes the plant once per measurement period (its columns)
+    thetas = np.tile(theta, (1, n))
     if config.compile:
         from ballbot_msgs_py.codegen_cache import compiled
-        return _Lazy(lambda: compiled(f_meas)), _Lazy(lambda: compiled(f_ctrl))
-    return f_meas, f_ctrl
+        return (_WithPlant(_Lazy(lambda: compiled(f_meas)), theta),
+                _WithPlant(_Lazy(lambda: compiled(f_ctrl)), thetas))
+    return _WithPlant(f_meas, theta), _WithPlant(f_ctrl, thetas)
+
+
+class _WithPlant:
+    """A parametric integrator with its plant bound: called as ``F(x, u, t0)``."""
+
+    def __init__(self, fn, theta: np.ndarray):
+        self._fn = fn
+        self._theta = theta
+
+    def __call__(self, *args):
+        return self._fn(*args, self._theta)
+
+    def warm(self) -> None:
+        """Build (compile) now, when the function is built lazily."""
+        if hasattr(self._fn, "warm"):
+            self._fn.warm()
 
 
 class _Lazy:
