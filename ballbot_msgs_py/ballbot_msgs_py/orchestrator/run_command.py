@@ -286,7 +286,7 @@ def _run(scenario, scenario_path, duration, options, env, out_dir, log_dir, stop
     from ballbot_msgs_py.orchestrator.run_monitor import RunMonitor
 
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
-    monitor = RunMonitor(scenario, Path(scenario_path).read_text(), truth_now=False)
+    monitor = RunMonitor(scenario, Path(scenario_path).read_text())
     # the EventsExecutor: the monitor took 30 % of a core on the single-threaded one, next to
     # nodes that need the CPU (2 cores here)
     executor = make_executor()
@@ -330,21 +330,23 @@ def _run(scenario, scenario_path, duration, options, env, out_dir, log_dir, stop
                     nodes.append(sup.start(name, node_argv(node, spec.namespace, options,
                                                            scenario_path, duration, others,
                                                            scenario)))
-        # Every node at once: their start-up (imports, loading the compiled functions) overlaps.
-        # Sim time starts only when the graph is ready, though: the sim waits for its
-        # ground-truth subscribers (min_ground_truth_subscribers), and the monitor subscribes
-        # once each controller holds its plan and each ESO is up (an ESO discovered after t = 0
-        # once left t = 0 unanswered for 2.5 s). The sim also waits for the recorder and every
-        # /clock subscriber, and re-sends t = 0 until the chain answers.
-        sim = None
+        # Controllers and ESOs first (the controllers hold their plans, and discovery between
+        # ESO and controller is done before sim time starts: an ESO started after the sim
+        # once left t = 0 unanswered for 2.5 s), then the sim. The sim also waits for the
+        # monitor and the recorder (min_ground_truth_subscribers), and re-sends t = 0 until
+        # the chain answers. Not the sim at once beside the others, even with t = 0 held until
+        # the graph is ready: its own start-up (1.6-2.7 s) is what gives each controller time
+        # to discover the obstacle publisher; without it 2 of 7 runs solved t = 0 without
+        # obstacles (the controller waits for the obstacles of t_k only once it sees their
+        # publisher), and lockstep results then depend on the load.
         if failure is None:
             start_nodes(("obstacles_node", "nmpc_node", "eso_node"))
+            failure = wait_ready(monitor, scenario, sup, stop, deadline)
+        sim = None
+        if failure is None and stop.signum is None:
             sim = sup.start("sim_node", node_argv("sim_node", "", options, scenario_path,
                                                   duration, scenario=scenario))
             nodes.append(sim)
-            failure = wait_ready(monitor, scenario, sup, stop, deadline)
-        if failure is None and stop.signum is None:
-            monitor.subscribe_truth()
             t_sim_start = time.monotonic()
             _say(options, f"run {scenario.name}: {len(sup.children)} processes, "
                           f"{duration:g} s of sim time, "
@@ -397,8 +399,8 @@ LAST_TRUTH_WAIT_S = 0.3
 
 
 def _await_last_truth(monitor, duration: float | None) -> None:
-    """Until the monitor holds the ground truth of t = ``duration`` (the sim acknowledged it
-    before exiting, so it is queued here), at most LAST_TRUTH_WAIT_S; None: the whole wait."""
+    """Until the monitor holds the ground truth of t = ``duration`` (published before the sim
+    exited, so it is on its way here), at most LAST_TRUTH_WAIT_S; None: the whole wait."""
     end = time.monotonic() + LAST_TRUTH_WAIT_S
     while time.monotonic() < end:
         if duration is not None and monitor.sim_time() >= duration - 1e-6:

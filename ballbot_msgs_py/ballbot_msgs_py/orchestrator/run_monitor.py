@@ -120,11 +120,9 @@ class RunMonitor(Node):
     scenario : ballbot_msgs_py.scenario.Scenario
     scenario_text : str
         The scenario file's content, re-published on ``ballbot/scenario``.
-    truth_now : bool
-        Subscribe to the ground truth at once; False leaves it to :meth:`subscribe_truth`.
     """
 
-    def __init__(self, scenario, scenario_text: str, truth_now: bool = True):
+    def __init__(self, scenario, scenario_text: str):
         super().__init__("orchestrator")
         self.scenario = scenario
         self._lock = threading.Lock()
@@ -134,7 +132,6 @@ class RunMonitor(Node):
         #: time.monotonic() when the first ground truth arrived (the run's wall-clock start).
         self.first_truth_wall: float | None = None
         self._latched = []
-        self._truth_subscribed = False
         pub = self.create_publisher(String, SCENARIO_TOPIC, LATCHED)
         pub.publish(String(data=scenario_text))
         self._latched.append(pub)
@@ -151,6 +148,8 @@ class RunMonitor(Node):
                 pub.publish(plan)
                 self._plans.append((pub, plan))
                 self.plan_topics[ns] = topic
+            subscribe(self, JointState, robot_topic(ns, topics.GROUND_TRUTH_STATE),
+                      self._adder(self.truth[ns], truth=True), STREAM)
             subscribe(self, JointState, robot_topic(ns, topics.ESTIMATE),
                       self._adder(self.estimate[ns]), STREAM)
         subscribe(self, DiagnosticArray, topics.DIAGNOSTICS, self._on_diagnostics, STREAM)
@@ -158,22 +157,6 @@ class RunMonitor(Node):
         # publisher: each plan goes out again whenever a new subscriber has matched, in any order.
         self._plan_matches = [0] * len(self._plans)
         self.create_timer(0.1, self._republish_on_match)
-        if truth_now:
-            self.subscribe_truth()
-
-    def subscribe_truth(self) -> None:
-        """Subscribe to every robot's ground truth: the simulator's last condition for t = 0.
-
-        The simulator starts beside the other nodes and waits for this subscription
-        (``min_ground_truth_subscribers``), so the orchestrator opens it once the rest of the
-        graph is ready (:func:`ballbot_msgs_py.orchestrator.startup.wait_ready`).
-        """
-        if self._truth_subscribed:
-            return
-        self._truth_subscribed = True
-        for ns, track in self.truth.items():
-            subscribe(self, JointState, robot_topic(ns, topics.GROUND_TRUTH_STATE),
-                      self._adder(track, truth=True), STREAM)
 
     def _republish_on_match(self) -> None:
         for i, (pub, plan) in enumerate(self._plans):
