@@ -334,7 +334,11 @@ def _run(scenario, scenario_path, duration, options, env, out_dir, log_dir, stop
         # ESO and controller is done before sim time starts: an ESO started after the sim
         # once left t = 0 unanswered for 2.5 s), then the sim. The sim also waits for the
         # monitor and the recorder (min_ground_truth_subscribers), and re-sends t = 0 until
-        # the chain answers.
+        # the chain answers. Not the sim at once beside the others, even with t = 0 held until
+        # the graph is ready: its own start-up (1.6-2.7 s) is what gives each controller time
+        # to discover the obstacle publisher; without it 2 of 7 runs solved t = 0 without
+        # obstacles (the controller waits for the obstacles of t_k only once it sees their
+        # publisher), and lockstep results then depend on the load.
         if failure is None:
             start_nodes(("obstacles_node", "nmpc_node", "eso_node"))
             failure = wait_ready(monitor, scenario, sup, stop, deadline)
@@ -350,7 +354,7 @@ def _run(scenario, scenario_path, duration, options, env, out_dir, log_dir, stop
                           f"{options.domain_id}; logs in {log_dir}")
             failure = _watch(monitor, sup, sim, stop, options, deadline)
         interrupted = stop.signum is not None and failure is None
-        time.sleep(0.3)                     # let the last ground truth arrive
+        _await_last_truth(monitor, duration if sim is not None and failure is None else None)
     finally:
         # Everyone at once (bounded exit time); the recorder gets longer to finalize the bag.
         sup.stop_all(timeout=1.5, order=list(reversed(nodes)) + ([recorder] if recorder else []),
@@ -388,6 +392,20 @@ def _run(scenario, scenario_path, duration, options, env, out_dir, log_dir, stop
                "stopped" + (", bag finalized" if options.bag else ""), file=sys.stderr)
         return EXIT_INTERRUPTED
     return EXIT_OK
+
+
+#: Wall seconds the last ground truth gets to reach the monitor once the sim has exited.
+LAST_TRUTH_WAIT_S = 0.3
+
+
+def _await_last_truth(monitor, duration: float | None) -> None:
+    """Until the monitor holds the ground truth of t = ``duration`` (published before the sim
+    exited, so it is on its way here), at most LAST_TRUTH_WAIT_S; None: the whole wait."""
+    end = time.monotonic() + LAST_TRUTH_WAIT_S
+    while time.monotonic() < end:
+        if duration is not None and monitor.sim_time() >= duration - 1e-6:
+            return
+        time.sleep(0.01)
 
 
 def _isatty(stream) -> bool:
