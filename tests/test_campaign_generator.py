@@ -154,3 +154,24 @@ def test_shipped_campaigns_load_and_generate(tmp_path):
     assert {c.type for c in safety.classes} >= {"crossing", "head_on", "overtaking", "crowd",
                                                 "narrow_gap", "blocked_goal", "tilted_start"}
     assert dict(safety.variants)["nmpc.use_cbf"] == (True, False)
+
+
+def test_variant_option_plans_one_variant_with_the_whole_spec_s_run_ids(tmp_path, capsys):
+    from ballbot_msgs_py.campaign.cli import campaign_main
+    code = campaign_main([str(SAFETY), "--out", str(tmp_path / "on"), "--runs", "2",
+                          "--variant", "use_cbf=true", "--dry-run"])
+    assert code == 0
+    on = sorted(p.name for p in (tmp_path / "on" / "runs").iterdir())
+    assert len(on) == 16 and all(name.endswith("_v0") for name in on)
+    assert campaign_main([str(SAFETY), "--out", str(tmp_path / "all"), "--runs", "2",
+                          "--dry-run"]) == 0
+    every = sorted(p.name for p in (tmp_path / "all" / "runs").iterdir())
+    assert set(on) < set(every) and len(every) == 32
+    for name in on:                          # the same scenario as in the whole campaign
+        assert ((tmp_path / "on" / "runs" / name / "scenario.yaml").read_text()
+                == (tmp_path / "all" / "runs" / name / "scenario.yaml").read_text())
+    capsys.readouterr()
+    assert campaign_main([str(SAFETY), "--out", str(tmp_path / "bad"), "--variant",
+                          "use_cbf=maybe", "--dry-run"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "use_cbf=maybe" in err[0] and "use_cbf=false" in err[0]

@@ -58,6 +58,10 @@ def campaign_parser(prog: str = "campaign") -> argparse.ArgumentParser:
                    help=f"size of the --domain-base range (default {DEFAULT_DOMAIN_COUNT})")
     p.add_argument("--dry-run", action="store_true",
                    help="write the scenario and params files of every run, run nothing")
+    p.add_argument("--variant", action="append", metavar="NAME",
+                   help="run only this variant (its name in summary.md, e.g. use_cbf=true; "
+                        "repeatable). Run ids stay those of the whole spec, so the same "
+                        "command without --variant later runs the rest")
     return p
 
 
@@ -99,6 +103,13 @@ def campaign_main(argv: Sequence[str] | None = None, prog: str = "campaign") -> 
         token = secrets.token_hex(6)
         tasks = plan_runs(spec, out, config_dir() / "model.yaml", args.runs, args.bags,
                           args.domain_base, args.domain_count, token)
+        if args.variant:
+            names = [v.name for v in spec.variant_list()]
+            unknown = [v for v in args.variant if v not in names]
+            if unknown:
+                raise ValueError(f"--variant: {unknown[0]!r} is not a variant of "
+                                 f"{spec.name}; its variants: {', '.join(names)}")
+            tasks = [t for t in tasks if t.variant in args.variant]
     except (BallbotError, GenerationError, ValueError) as exc:
         return _error(prog, str(exc))
     try:
