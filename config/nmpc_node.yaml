@@ -29,14 +29,16 @@ nmpc_node:
       max_iter: 200             # IPOPT iterations
       compile: true             # compile the RTI's stage function to C (cached in ~/.cache/ballbot)
       weights_q: [1.0, 1.0, 1.0, 1.0, 1.0]      # Table 1's Q = I5 on q - q_r
-      weights_qdot: [0.1, 0.1, 0.1, 0.1, 0.1]   # on q_dot - q_dot_r
+      weights_qdot: [0.1, 0.1, 0.5, 0.5, 0.1]   # on q_dot - q_dot_r; tilt rates 0.5: damping for a plant off the model (docs/SAFETY.md)
       weights_u: [0.1, 0.1, 0.1]                # input effort (Table 1 gives none)
       torque_limit: 5.0         # N m per wheel (below the sim's 10 N m saturation)
       tilt_limit_deg: 15.0      # |phi_x|, |phi_y| over the horizon
       speed_limit: 1.0          # m/s, ball speed over the horizon (soft rows; inscribed octagon)
+      speed_margin: 0.1         # m/s; the plan keeps speed_limit - this (the closed loop's ripple, docs/SAFETY.md)
       use_reference_governor: true  # a goal inside an obstacle becomes a stop point before it
       stop_distance: 0.1        # m outside the obstacle's safety radius (the governor's stop point)
-      disturbance_decay: 0.25   # s; d_hat's weight exp(-t / this) over the horizon (0: held; docs/SAFETY.md)
+      disturbance_decay: 0.05   # s; d_hat's weight exp(-t / this) over the horizon (0: held; docs/SAFETY.md)
+      disturbance_filter: 0.05  # s; low-pass of d_hat between control steps (0: raw; docs/SAFETY.md)
       use_cbf: true             # ablation: false removes the CBF constraints
       use_disturbance_compensation: true   # ablation: false ignores the ESO's d_hat
       cbf_lambda: 10.0          # 1/s, Table 1; gamma = 1 - exp(-lambda step)

@@ -182,3 +182,30 @@ def test_paper_scenarios_in_process(name):
 def test_paper_static_collides_without_cbf():
     out = cl.paper("paper_static", NmpcConfig(use_cbf=False), MODEL)
     assert out["min_clearance"] < 0.0
+
+
+def test_disturbance_filter_is_a_first_order_low_pass_from_zero(free_controller):
+    # d_f(k) = d (1 - exp(-k T / tau)) for a constant d from a zero start, the exact step response
+    # of a first-order lag sampled every T = 20 ms; a repeated stamp does not advance it
+    free_controller.reset()
+    d = np.array([1.0, -2.0, 0.5, 0.0, 3.0])
+    tau = free_controller.config.disturbance_filter
+    assert tau > 0.0
+    for k in range(1, 6):
+        got = free_controller.filter_disturbance(d, k * 20_000_000)
+        np.testing.assert_allclose(got, d * (1.0 - np.exp(-k * 0.02 / tau)), rtol=1e-12)
+    again = free_controller.filter_disturbance(d, 5 * 20_000_000)
+    np.testing.assert_allclose(again, got, rtol=0, atol=0)
+    free_controller.reset()
+    np.testing.assert_allclose(free_controller.filter_disturbance(d, 20_000_000),
+                               d * (1.0 - np.exp(-0.02 / tau)), rtol=1e-12)
+    raw = Nmpc(NmpcConfig(**UNBOUNDED, disturbance_filter=0.0), MODEL)
+    np.testing.assert_array_equal(raw.filter_disturbance(d, 20_000_000), d)
+
+
+def test_speed_margin_must_stay_below_the_limit():
+    with pytest.raises(ConfigError, match="speed_margin"):
+        NmpcConfig(speed_limit=1.0, speed_margin=1.0)
+    from ballbot_control.nmpc.solvers import soft_rows
+    _, _, lb, ub = soft_rows(NmpcConfig(speed_limit=1.0, speed_margin=0.1))
+    assert np.isclose(ub[4], 0.9 * np.cos(np.pi / 8.0)) and np.isclose(lb[5], -ub[4])

@@ -6,9 +6,10 @@ not from the controller's own figures:
 
 * clearance ``|p - O_i(t)| - r_i - robot_radius >= 0`` at every ground-truth sample (100 Hz);
 * tilt ``sqrt(phi_x^2 + phi_y^2) <= 20 deg``;
-* ball speed ``<= speed_limit + 0.15 m/s``: the limit holds on the controller's plan (an octagon
-  inscribed in 1.0 m/s); the closed loop through the ESO adds a ripple of up to about +0.2 m/s
-  on the ground-truth ball velocity (measured 1.11 m/s on the tilted start, docs/SAFETY.md);
+* ground-truth ball speed ``<= speed_limit`` (1.0 m/s): the plan keeps ``speed_margin`` (0.1 m/s)
+  inside it for the closed loop's ripple through the ESO (docs/SAFETY.md);
+* plant mismatch: paper_moving with the plant's mass, COM height and body inertia all +20 % (the
+  worst corner of the +-20 % box measured, ``config/params/plant_mismatch_box_corner.yaml``);
 * blocked goal: the robot stops within 0.3 m of the blocking disc's boundary, its speed is below
   0.05 m/s from 3 s after it got there to the end, and it does not orbit the disc.
 
@@ -30,9 +31,9 @@ from tests.ros_harness import REPO
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 SCENARIOS = REPO / "config" / "scenarios"
-MISMATCH = REPO / "config" / "params" / "plant_mismatch_10.yaml"   # +20 % still fails: docs/SAFETY.md
-SPEED_LIMIT = 1.0          # m/s, NmpcConfig.speed_limit's default
-SPEED_TOLERANCE = 0.15     # m/s
+MISMATCH = REPO / "config" / "params" / "plant_mismatch_10.yaml"
+MISMATCH_BOX_CORNER = REPO / "config" / "params" / "plant_mismatch_box_corner.yaml"
+SPEED_LIMIT = 1.0          # m/s, NmpcConfig.speed_limit's default (no tolerance: docs/SAFETY.md)
 TILT_LIMIT_DEG = 20.0
 
 
@@ -68,7 +69,7 @@ def _assert_safe(scenario, t, q, qd, duration: float) -> None:
     tilt = np.degrees(np.hypot(q[:, 2], q[:, 3]))
     assert tilt.max() <= TILT_LIMIT_DEG, f"tilt {tilt.max():.2f} deg at t = {t[tilt.argmax()]:.2f} s"
     speed = np.hypot(qd[:, 0], qd[:, 1])
-    assert speed.max() <= SPEED_LIMIT + SPEED_TOLERANCE, (
+    assert speed.max() <= SPEED_LIMIT, (
         f"speed {speed.max():.3f} m/s at t = {t[speed.argmax()]:.2f} s")
 
 
@@ -93,6 +94,15 @@ def test_paper_moving_under_10_percent_plant_mismatch_stays_clear(tmp_path):
     _assert_safe(scenario, t, q, qd, 12.0)
     goal = np.asarray(scenario.reference.waypoints[-1])
     assert np.hypot(*(q[-1, 0:2] - goal)) <= 0.15        # it still gets there (ref ends at 12 s)
+
+
+def test_paper_moving_under_20_percent_box_corner_mismatch_stays_safe(tmp_path):
+    # mass, COM height and inertia +20 %: with d_hat raw, held 0.25 s and no tilt-rate damping the
+    # same run fell over at 9.3 s (in-process mirror, docs/SAFETY.md)
+    scenario, t, q, qd = _run(tmp_path, "paper_moving", "--params", str(MISMATCH_BOX_CORNER))
+    _assert_safe(scenario, t, q, qd, scenario.duration)
+    goal = np.asarray(scenario.reference.waypoints[-1])
+    assert np.hypot(*(q[-1, 0:2] - goal)) <= 0.1
 
 
 def test_blocked_goal_stops_short_and_holds(tmp_path):

@@ -65,12 +65,15 @@ class NmpcConfig:
     ipopt_hessian: str = "exact"
     compile: bool = True
     weights_q: tuple[float, float, float, float, float] = (1.0, 1.0, 1.0, 1.0, 1.0)
-    weights_qdot: tuple[float, float, float, float, float] = (0.1, 0.1, 0.1, 0.1, 0.1)
+    weights_qdot: tuple[float, float, float, float, float] = (0.1, 0.1, 0.5, 0.5, 0.1)
     weights_u: tuple[float, float, float] = (0.1, 0.1, 0.1)
     torque_limit: float = 5.0
     tilt_limit_deg: float = 15.0
     #: m/s; the ball speed over the horizon stays within it (soft rows, see solvers.soft_rows)
     speed_limit: float = 1.0
+    #: m/s; the plan's speed rows sit this far inside speed_limit: the closed loop's ripple
+    #: through the ESO (under model mismatch and the paper's D(t)) rides above the plan
+    speed_margin: float = 0.1
     use_cbf: bool = True
     use_disturbance_compensation: bool = True
     cbf_lambda: float = 10.0
@@ -93,7 +96,9 @@ class NmpcConfig:
     stop_distance: float = 0.1
     #: s; the ESO's d_hat acts on stage k with weight exp(-k step / disturbance_decay) (0: held
     #: over the whole horizon)
-    disturbance_decay: float = 0.25
+    disturbance_decay: float = 0.05
+    #: s; first-order low-pass of d_hat over the control steps before it enters the plan (0: raw)
+    disturbance_filter: float = 0.05
 
     def __post_init__(self):
         require(self.horizon > 0.0, "horizon", f"must be > 0 s, got {self.horizon}")
@@ -121,6 +126,8 @@ class NmpcConfig:
                 f"must be in (0, 90), got {self.tilt_limit_deg}")
         require(self.speed_limit > 0.0, "speed_limit",
                 f"must be > 0 m/s, got {self.speed_limit}")
+        require(0.0 <= self.speed_margin < self.speed_limit, "speed_margin",
+                f"must be in [0, speed_limit = {self.speed_limit}) m/s, got {self.speed_margin}")
         require(self.cbf_lambda > 0.0, "cbf_lambda", f"must be > 0, got {self.cbf_lambda}")
         require(self.robot_radius >= 0.0, "robot_radius", f"must be >= 0, got {self.robot_radius}")
         require(self.safety_margin >= 0.0, "safety_margin",
@@ -135,6 +142,8 @@ class NmpcConfig:
                 "speed_slack_weight_l2", "speed slack weights must be >= 0 (l1) and > 0 (l2)")
         require(self.disturbance_decay >= 0.0, "disturbance_decay",
                 f"must be >= 0 s, got {self.disturbance_decay}")
+        require(self.disturbance_filter >= 0.0, "disturbance_filter",
+                f"must be >= 0 s, got {self.disturbance_filter}")
         require(self.stop_distance >= 0.0, "stop_distance",
                 f"must be >= 0 m, got {self.stop_distance}")
         require(self.time_budget is None or self.time_budget >= 0.0, "time_budget",
@@ -189,6 +198,9 @@ describe(NmpcConfig, {
     "time_budget": ParamDoc("set by nmpc_node (realtime mode only)", "wall s", derived=True),
     "speed_limit": ParamDoc("bound on the ball speed over the horizon (soft rows, an octagon "
                             "inscribed in the circle of this radius)", "m/s", "(0, inf)"),
+    "speed_margin": ParamDoc("the plan's speed rows use speed_limit minus this (room for the "
+                             "closed loop's ripple above the plan; < speed_limit)", "m/s",
+                             "[0, inf)"),
     "speed_slack_weight_l1": ParamDoc("L1 penalty on the speed-bound slack", "s/m", "[0, inf)"),
     "speed_slack_weight_l2": ParamDoc("L2 penalty on the speed-bound slack", "s^2/m^2",
                                       "(0, inf)"),
@@ -198,6 +210,8 @@ describe(NmpcConfig, {
                               "safety radius", "m", "[0, inf)"),
     "disturbance_decay": ParamDoc("time constant of d_hat's weight over the horizon; 0 holds it",
                                   "s", "[0, inf)"),
+    "disturbance_filter": ParamDoc("time constant of the low-pass on d_hat between control steps; "
+                                   "0 uses it raw", "s", "[0, inf)"),
 })
 
 
@@ -289,6 +303,8 @@ class Nmpc:
         self._w_t_ns = 0
         self.steps = 0
         self.u_last = np.zeros(N_U)
+        self._d_filtered = np.zeros(N_Q)
+        self._d_t_ns: int | None = None
 
     def warm_up(self, keep: bool = False) -> None:
         """One cold solve at upright rest at t = 0 (loads the compiled code and the QP plugin,
@@ -343,8 +359,34 @@ class Nmpc:
         return w, False
 
     def reset(self) -> None:
-        """Forget the warm start (the next step runs ``initial_sqp_iterations``)."""
+        """Forget the warm start (the next step runs ``initial_sqp_iterations``) and the
+        filtered disturbance."""
         self._w = None
+        self._d_filtered = np.zeros(N_Q)
+        self._d_t_ns = None
+
+    def filter_disturbance(self, d_hat: np.ndarray, t_ns: int) -> np.ndarray:
+        """The low-passed d_hat (5,) for the step at ``t_ns``: ``d_f += a (d_hat - d_f)``,
+        ``a = 1 - exp(-dt / disturbance_filter)``, ``dt`` the time since the previous step [s],
+        starting from zero (so the first estimates, before the ESO has settled, enter gently).
+
+        Why: under a plant off the model d_hat holds ``(b_plant - b_model) u_{k-1}`` and the state
+        dependent part of the error, which the ESO's 270 rad/s poles pass within one 20 ms period;
+        fed in raw, each period's plan answers the previous command's own echo (measured in
+        docs/SAFETY.md: the closed loop fell over at +20 % mass / COM / inertia).
+        """
+        tau = self.config.disturbance_filter
+        if tau <= 0.0:
+            return d_hat
+        if self._d_t_ns is not None and t_ns == self._d_t_ns:   # the same instant again
+            return self._d_filtered.copy()
+        if self._d_t_ns is None or t_ns < self._d_t_ns:
+            a = 1.0 - math.exp(-self.config.control_period / tau)
+        else:
+            a = 1.0 - math.exp(-(t_ns - self._d_t_ns) * 1e-9 / tau)
+        self._d_filtered = self._d_filtered + a * (d_hat - self._d_filtered)
+        self._d_t_ns = t_ns
+        return self._d_filtered.copy()
 
     # ---- one control step ---------------------------------------------------------------
     def step(self, estimate: StateEstimate, reference, obstacles=(), delay: float = 0.0
@@ -369,6 +411,7 @@ class Nmpc:
         d_hat = np.asarray(estimate.d_hat, dtype=float).reshape(N_Q)
         if not cfg.use_disturbance_compensation or not np.all(np.isfinite(d_hat)):
             d_hat = np.zeros(N_Q)
+        d_hat = self.filter_disturbance(d_hat, t_ns)
         t0 = time.perf_counter()
         if not np.all(np.isfinite(x0)):
             u = self.fallback.lqr(x0)

@@ -60,8 +60,9 @@ def soft_rows(cfg) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
 
     Four tilt rows (``phi_x - s <= tilt``, ``phi_x + s >= -tilt``, likewise ``phi_y``), then eight
     speed rows: the ball velocity's component along each of :data:`SPEED_DIRECTIONS` within
-    ``+/- speed_limit cos(22.5 deg)``, an octagon inscribed in the circle of radius
-    ``speed_limit`` [m/s], so every speed the rows admit is within the limit. All rows of a
+    ``+/- (speed_limit - speed_margin) cos(22.5 deg)``, an octagon inscribed in the circle of
+    radius ``speed_limit - speed_margin`` [m/s], so every speed the rows admit is within the
+    limit with room for the closed loop's ripple above the plan. All rows of a
     stage use its slacks: the tilt rows ``s_k,0`` [rad], the speed rows ``s_k,1`` [m/s] (its own,
     so that a speed excess never buys tilt), both weighted by ``tilt_slack_weight_*``.
 
@@ -86,7 +87,7 @@ def soft_rows(cfg) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
 
     for angle in (2, 3):
         pair(np.eye(N_X)[angle], tilt, 0)
-    v_face = cfg.speed_limit * np.cos(np.pi / 8.0)
+    v_face = (cfg.speed_limit - cfg.speed_margin) * np.cos(np.pi / 8.0)
     for dx, dy in SPEED_DIRECTIONS:
         coef = np.zeros(N_X)
         coef[5], coef[6] = dx, dy
