@@ -1,0 +1,96 @@
+"""In-process mirror of a lockstep graph run with the ESO in the loop (no ROS), for sweeps.
+
+The plant (its own, possibly mismatched, :class:`ModelParams`) is integrated with RK4 at 1 ms,
+measured every 5 ms (200 Hz); the ESO (nominal model) takes every measurement with the command in
+force; the NMPC (nominal model) answers every 4th with ``x_hat`` and ``d_hat``, and its command
+acts over the next 20 ms, as in lockstep (docs/ARCHITECTURE.md). It reproduces the graph's
+figures: paper_moving at the box corner +20 % in mass, COM height and inertia gave the same
+clearance, tilt and speed to the printed digits as ``orchestrate.py run`` (docs/SAFETY.md).
+
+Usage::
+
+    .venv/bin/python -m tests.eso_closed_loop paper_moving 0.2 0.2 0.2 [paper|none]
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from ballbot_control.eso.observer import EsoConfig, ExtendedStateObserver
+from ballbot_control.nmpc.controller import Nmpc, NmpcConfig, StateEstimate
+from ballbot_msgs_py.obstacle_markers import ObstacleEstimate
+from ballbot_msgs_py.scenario import load_scenario
+from ballbot_sim.dynamics import BallbotModel, ModelParams
+from tests.nmpc_closed_loop import scenario as load_paper_style
+
+SCENARIOS = Path(__file__).resolve().parent.parent / "config" / "scenarios"
+MEASUREMENT_S = 0.005
+PER_CONTROL = 4
+
+
+def plant_params(mass: float, com: float, inertia: float) -> ModelParams:
+    """The nominal model with m_a, l and J_a scaled by (1 + each) (fractions, e.g. 0.2)."""
+    nominal = ModelParams()
+    return nominal.replace(m_a=nominal.m_a * (1 + mass), l=nominal.l * (1 + com),
+                           J_a=tuple(v * (1 + inertia) for v in nominal.J_a))
+
+
+def run(name: str, mass=0.0, com=0.0, inertia=0.0, disturbance: str | None = None,
+        config: NmpcConfig | None = None) -> dict:
+    """One scenario file of config/scenarios; returns ground-truth figures (see the keys)."""
+    sc = load_scenario(SCENARIOS / f"{name}.yaml")
+    x0, reference, obstacles, duration = load_paper_style(name)
+    model = BallbotModel()
+    step = BallbotModel(plant_params(mass, com, inertia)).integrator(
+        0.001, 5, disturbance or sc.disturbance)
+    controller = Nmpc((config or NmpcConfig()).replace(robot_radius=sc.robot_radius), model)
+    controller.warm_up(keep=True)
+    eso = ExtendedStateObserver(model, EsoConfig(sample_period=MEASUREMENT_S))
+    pos = np.array([o[0] for o in obstacles], float).reshape(-1, 2)
+    vel = np.array([o[1] for o in obstacles], float).reshape(-1, 2)
+    rad = np.array([o[2] for o in obstacles], float).reshape(-1)
+    x = np.array(x0, float)
+    eso.update(x[:5], np.zeros(3))
+    u = np.zeros(3)
+    xs, ts = [x.copy()], [0.0]
+    for i in range(int(round(duration / MEASUREMENT_S))):
+        t = i * MEASUREMENT_S
+        if i % PER_CONTROL == 0:
+            t_ns = i * 5_000_000
+            seen = [ObstacleEstimate(j, pos[j] + vel[j] * t, vel[j], rad[j], t_ns)
+                    for j in range(pos.shape[0])]
+            res = controller.step(StateEstimate(t_ns, eso.estimate.state,
+                                                eso.disturbance_estimate()), reference, seen)
+            u = np.clip(res.u, -10.0, 10.0)          # the plant's saturation (model.yaml)
+        x = np.asarray(step(x, u, t)).ravel()
+        xs.append(x.copy())
+        ts.append(t + MEASUREMENT_S)
+        if not np.all(np.isfinite(x)) or np.max(np.abs(x[2:4])) > 1.5:
+            break                                     # fell over
+        eso.update(x[:5], u)
+    X, T = np.array(xs), np.array(ts)
+    speed = np.hypot(X[:, 5], X[:, 6])
+    clearance = np.inf
+    if pos.shape[0]:
+        c = pos[None] + vel[None] * T[:, None, None]
+        gap = np.hypot(X[:, None, 0] - c[..., 0], X[:, None, 1] - c[..., 1])
+        clearance = float((gap - rad[None] - sc.robot_radius).min())
+    goal = np.asarray(sc.reference.waypoints[-1])
+    return dict(name=name, mass=mass, com=com, inertia=inertia,
+                disturbance=disturbance or sc.disturbance, t_end=round(float(T[-1]), 2),
+                clearance=round(clearance, 4),
+                tilt=round(float(np.degrees(np.hypot(X[:, 2], X[:, 3])).max()), 2),
+                speed=round(float(speed.max()), 3),
+                speed_last_2s=round(float(speed[T >= T[-1] - 2.0].max()), 3),
+                final_error=round(float(np.hypot(*(X[-1, :2] - goal))), 3),
+                fallbacks=controller.fallback.count)
+
+
+if __name__ == "__main__":
+    args = sys.argv[1:]
+    print(json.dumps(run(args[0], *(float(a) for a in args[1:4]),
+                         disturbance=args[4] if len(args) > 4 else None)))
