@@ -15,8 +15,9 @@ Design choices (see the README for the measurements behind them)
 * Horizon ``T = horizon`` (default 0.5 s, Table 1) split into ``N = T / step`` shooting
   intervals (default 10 x 50 ms; the warm start is shifted by interpolation, since the control
   period is 20 ms). 25 x 20 ms doubles the QP and the solve time for no measured gain.
-* Cost: Table 1's ``Q = I_5`` on the coordinate error, small velocity weights (``weights_qdot``,
-  0.1) that damp the tracking, input weight ``R = 0.1 I_3`` (Table 1 gives none), all scaled by
+* Cost: Table 1's ``Q = I_5`` on the coordinate error, velocity weights (``weights_qdot``, 0.1
+  on the ball and yaw rates, 1.0 on the tilt rates: the damping that keeps a plant 20 % off the
+  model upright, docs/SAFETY.md) that damp the tracking, input weight ``R = 0.1 I_3`` (Table 1 gives none), all scaled by
   ``dt`` (a Riemann sum of the paper's integral), plus the terminal cost ``e_N' P e_N`` with
   ``P`` the DARE solution of the RK4 linearization about upright with the same stage weights.
   Without constraints and near upright the NMPC then reproduces the infinite-horizon LQR.
@@ -65,7 +66,7 @@ class NmpcConfig:
     ipopt_hessian: str = "exact"
     compile: bool = True
     weights_q: tuple[float, float, float, float, float] = (1.0, 1.0, 1.0, 1.0, 1.0)
-    weights_qdot: tuple[float, float, float, float, float] = (0.1, 0.1, 0.5, 0.5, 0.1)
+    weights_qdot: tuple[float, float, float, float, float] = (0.1, 0.1, 1.0, 1.0, 0.1)
     weights_u: tuple[float, float, float] = (0.1, 0.1, 0.1)
     torque_limit: float = 5.0
     tilt_limit_deg: float = 15.0
