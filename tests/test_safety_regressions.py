@@ -98,15 +98,18 @@ def test_paper_moving_under_10_percent_plant_mismatch_stays_clear(tmp_path):
 
 def test_paper_moving_under_20_percent_box_corner_mismatch_stays_safe(tmp_path):
     # mass, COM height and inertia +20 %: with d_hat raw, held 0.25 s and no tilt-rate damping the
-    # same run fell over at 9.3 s (in-process mirror, docs/SAFETY.md)
+    # same run fell over at 7.5 s (tests/eso_closed_loop.py, docs/SAFETY.md)
     scenario, t, q, qd = _run(tmp_path, "paper_moving", "--params", str(MISMATCH_BOX_CORNER))
     _assert_safe(scenario, t, q, qd, scenario.duration)
     goal = np.asarray(scenario.reference.waypoints[-1])
     assert np.hypot(*(q[-1, 0:2] - goal)) <= 0.1
 
 
-def test_blocked_goal_stops_short_and_holds(tmp_path):
-    scenario, t, q, qd = _run(tmp_path, "safety_blocked_goal")
+@pytest.mark.parametrize("params", [(), ("--params", str(MISMATCH_BOX_CORNER))],
+                         ids=["nominal_plant", "plant_20_percent_box_corner"])
+def test_blocked_goal_stops_short_and_holds(tmp_path, params):
+    # under mismatch too: the hold at rest is the 0.05 m/s criterion of a safe stop
+    scenario, t, q, qd = _run(tmp_path, "safety_blocked_goal", *params)
     _assert_safe(scenario, t, q, qd, scenario.duration)
     gap = _clearances(scenario, t, q)[:, 0]             # the disc on the goal
     speed = np.hypot(qd[:, 0], qd[:, 1])
