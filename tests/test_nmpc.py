@@ -103,7 +103,9 @@ def test_forced_failure_falls_back_to_shifted_plan_then_lqr():
     object.__setattr__(ctrl, "config", ctrl.config.replace(time_budget=0.0))
     f = cl.plant(MODEL, "none")
     kinds = []
-    for k in range(1, 150):
+    # 4 s: 1 s of the shifted plan, then 3 s of the LQR (with the tilt-rate weights 1.0 it
+    # brakes from the plan's end more gently: 0.052 m/s left at 3 s, docs/SAFETY.md)
+    for k in range(1, 200):
         x = np.asarray(f(x, res.u, 0.0)).ravel()
         res = ctrl.step(StateEstimate(k * 20_000_000, x), HoldPosition([0.0, 0.0]))
         assert np.all(np.isfinite(res.u)) and np.all(np.abs(res.u) <= 5.0)
@@ -112,7 +114,7 @@ def test_forced_failure_falls_back_to_shifted_plan_then_lqr():
     # the plan covers horizon / 20 ms control periods (j = 1 .. that - 1), then LQR
     covered = int(round(ctrl.config.horizon / 0.02)) - 1
     assert kinds[:covered] == ["shifted"] * covered and set(kinds[covered:]) == {"lqr"}
-    assert res.fallback_count == 149
+    assert res.fallback_count == 199
     assert np.degrees(np.max(np.abs(x[2:4]))) < 1.0           # the LQR holds balance
     assert np.hypot(x[5], x[6]) < 0.05                        # and brakes
 
