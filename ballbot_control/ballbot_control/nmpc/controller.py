@@ -12,9 +12,9 @@ fallbacks in :mod:`ballbot_control.nmpc.fallback`, the CBF and relevance filter 
 
 Design choices (see the README for the measurements behind them)
 -----------------------------------------------------------------
-* Horizon ``T = horizon`` (default 0.5 s, Table 1) split into ``N = T / step`` shooting
-  intervals (default 10 x 50 ms; the warm start is shifted by interpolation, since the control
-  period is 20 ms). 25 x 20 ms doubles the QP and the solve time for no measured gain.
+* Horizon ``T = horizon`` (default 1.0 s; Table 1 has 0.5 s, docs/SAFETY.md says why) split
+  into ``N = T / step`` shooting intervals (default 10 x 0.1 s; the warm start is shifted by
+  interpolation, since the control period is 20 ms). Options: :mod:`ballbot_control.nmpc.config`.
 * Cost: Table 1's ``Q = I_5`` on the coordinate error, velocity weights (``weights_qdot``, 0.1
   on the ball and yaw rates, 1.0 on the tilt rates: the damping that keeps a plant 20 % off the
   model upright, docs/SAFETY.md) that damp the tracking, input weight ``R = 0.1 I_3`` (Table 1 gives none), all scaled by
@@ -41,179 +41,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from ballbot_control.nmpc import cbf
+from ballbot_control.nmpc.config import NmpcConfig
 from ballbot_control.nmpc.fallback import Fallback, discrete_linearization, dlqr
-from ballbot_control.nmpc.solvers import SOLVERS, OcpProblem, make_solver
+from ballbot_control.nmpc.solvers import OcpProblem, make_solver
 from ballbot_control.reference.governor import govern
-from ballbot_msgs_py.config import require
 from ballbot_sim.dynamics import N_Q, N_U, N_X
-from ballbot_msgs_py.param_specs import ParamDoc, describe
 
-QP_SOLVERS = ("osqp", "qpoases", "hpipm", "qrqp", "daqp", "piqp", "proxqp")
-
-
-@dataclass(frozen=True)
-class NmpcConfig:
-    """NMPC settings. Times in s, torques in N m, angles in deg, distances in m."""
-
-    horizon: float = 1.0
-    step: float = 0.1
-    control_period: float = 0.02
-    solver: str = "sqp_rti"
-    qp_solver: str = "hpipm"
-    sqp_iterations: int = 1
-    initial_sqp_iterations: int = 30
-    max_iter: int = 200
-    ipopt_hessian: str = "exact"
-    compile: bool = True
-    weights_q: tuple[float, float, float, float, float] = (1.0, 1.0, 1.0, 1.0, 1.0)
-    weights_qdot: tuple[float, float, float, float, float] = (0.1, 0.1, 1.0, 1.0, 0.1)
-    weights_u: tuple[float, float, float] = (0.1, 0.1, 0.1)
-    torque_limit: float = 5.0
-    tilt_limit_deg: float = 15.0
-    #: m/s; the ball speed over the horizon stays within it (soft rows, see solvers.soft_rows)
-    speed_limit: float = 1.0
-    #: m/s; the plan's speed rows sit this far inside speed_limit: the closed loop's ripple
-    #: through the ESO (under model mismatch and the paper's D(t)) rides above the plan
-    speed_margin: float = 0.1
-    use_cbf: bool = True
-    use_disturbance_compensation: bool = True
-    cbf_lambda: float = 10.0
-    robot_radius: float = 0.0
-    safety_margin: float = 0.02
-    max_obstacles: int = 4
-    reach_speed: float = 1.0
-    relevance_margin: float = 0.5
-    slack_weight_l1: float = 1.0e3
-    slack_weight_l2: float = 1.0e4
-    tilt_slack_weight_l1: float = 1.0e3
-    tilt_slack_weight_l2: float = 1.0e5
-    #: speed slack penalty: per (m/s) and per (m/s)^2 of excess, each stage
-    speed_slack_weight_l1: float = 1.0e3
-    speed_slack_weight_l2: float = 1.0e5
-    time_budget: float | None = None
-    #: the reference governor (reference/governor.py): a goal inside an obstacle is replaced by
-    #: a stop point stop_distance [m] outside the obstacle's safety radius
-    use_reference_governor: bool = True
-    stop_distance: float = 0.1
-    #: s; the ESO's d_hat acts on stage k with weight exp(-k step / disturbance_decay) (0: held
-    #: over the whole horizon)
-    disturbance_decay: float = 0.05
-    #: s; first-order low-pass of d_hat over the control steps before it enters the plan (0: raw)
-    disturbance_filter: float = 0.05
-
-    def __post_init__(self):
-        require(self.horizon > 0.0, "horizon", f"must be > 0 s, got {self.horizon}")
-        require(self.step > 0.0, "step", f"must be > 0 s, got {self.step}")
-        ratio = self.horizon / self.step
-        require(abs(ratio - round(ratio)) < 1e-6 and round(ratio) >= 1, "step",
-                f"must divide horizon {self.horizon} into whole intervals, got {self.step}")
-        require(self.control_period > 0.0, "control_period",
-                f"must be > 0 s, got {self.control_period}")
-        require(self.solver in SOLVERS, "solver",
-                f"must be one of {sorted(SOLVERS)}, got {self.solver!r}")
-        require(self.qp_solver in QP_SOLVERS, "qp_solver",
-                f"must be one of {list(QP_SOLVERS)}, got {self.qp_solver!r}")
-        require(self.sqp_iterations >= 0, "sqp_iterations", f"must be >= 0, got {self.sqp_iterations}")
-        require(self.initial_sqp_iterations >= 0, "initial_sqp_iterations",
-                f"must be >= 0, got {self.initial_sqp_iterations}")
-        require(self.ipopt_hessian in ("exact", "limited-memory"), "ipopt_hessian",
-                f"must be exact or limited-memory, got {self.ipopt_hessian!r}")
-        require(self.max_iter >= 0, "max_iter", f"must be >= 0, got {self.max_iter}")
-        for name in ("weights_q", "weights_qdot", "weights_u"):
-            require(all(v >= 0.0 for v in getattr(self, name)), name, "weights must be >= 0")
-        require(all(v > 0.0 for v in self.weights_u), "weights_u", "must be > 0")
-        require(self.torque_limit > 0.0, "torque_limit", f"must be > 0, got {self.torque_limit}")
-        require(0.0 < self.tilt_limit_deg < 90.0, "tilt_limit_deg",
-                f"must be in (0, 90), got {self.tilt_limit_deg}")
-        require(self.speed_limit > 0.0, "speed_limit",
-                f"must be > 0 m/s, got {self.speed_limit}")
-        require(0.0 <= self.speed_margin < self.speed_limit, "speed_margin",
-                f"must be in [0, speed_limit = {self.speed_limit}) m/s, got {self.speed_margin}")
-        require(self.cbf_lambda > 0.0, "cbf_lambda", f"must be > 0, got {self.cbf_lambda}")
-        require(self.robot_radius >= 0.0, "robot_radius", f"must be >= 0, got {self.robot_radius}")
-        require(self.safety_margin >= 0.0, "safety_margin",
-                f"must be >= 0, got {self.safety_margin}")
-        require(self.max_obstacles >= 0, "max_obstacles", f"must be >= 0, got {self.max_obstacles}")
-        require(self.reach_speed >= 0.0, "reach_speed", f"must be >= 0, got {self.reach_speed}")
-        require(self.slack_weight_l1 >= 0.0 and self.slack_weight_l2 > 0.0, "slack_weight_l2",
-                "slack weights must be >= 0 (l1) and > 0 (l2)")
-        require(self.tilt_slack_weight_l1 >= 0.0 and self.tilt_slack_weight_l2 > 0.0,
-                "tilt_slack_weight_l2", "tilt slack weights must be >= 0 (l1) and > 0 (l2)")
-        require(self.speed_slack_weight_l1 >= 0.0 and self.speed_slack_weight_l2 > 0.0,
-                "speed_slack_weight_l2", "speed slack weights must be >= 0 (l1) and > 0 (l2)")
-        require(self.disturbance_decay >= 0.0, "disturbance_decay",
-                f"must be >= 0 s, got {self.disturbance_decay}")
-        require(self.disturbance_filter >= 0.0, "disturbance_filter",
-                f"must be >= 0 s, got {self.disturbance_filter}")
-        require(self.stop_distance >= 0.0, "stop_distance",
-                f"must be >= 0 m, got {self.stop_distance}")
-        require(self.time_budget is None or self.time_budget >= 0.0, "time_budget",
-                f"must be >= 0 s or null, got {self.time_budget}")
-
-    @property
-    def stages(self) -> int:
-        """Shooting intervals N."""
-        return int(round(self.horizon / self.step))
-
-    def replace(self, **changes) -> "NmpcConfig":
-        """A validated copy with some fields changed."""
-        return dataclasses.replace(self, **changes)
-
-
-describe(NmpcConfig, {
-    "horizon": ParamDoc("prediction horizon T (Table 1)", "s", "(0, inf)"),
-    "step": ParamDoc("shooting interval; N = horizon / step must be whole", "s", "(0, inf)"),
-    "control_period": ParamDoc("set by nmpc_node from control_rate", "s", derived=True),
-    "solver": ParamDoc("sqp_rti (real-time iterations) or ipopt (the reference)"),
-    "qp_solver": ParamDoc("QP solver of the RTI: " + ", ".join(QP_SOLVERS)),
-    "sqp_iterations": ParamDoc("Gauss-Newton SQP iterations per control step", "", "[0, inf)"),
-    "initial_sqp_iterations": ParamDoc("SQP iterations of the first (cold) step", "",
-                                       "[0, inf)"),
-    "max_iter": ParamDoc("IPOPT iteration limit", "", "[0, inf)"),
-    "ipopt_hessian": ParamDoc("IPOPT Hessian: exact or limited-memory"),
-    "compile": ParamDoc("compile the RTI's stage functions to C (cached)"),
-    "weights_q": ParamDoc("stage weights on q - q_r (Table 1: Q = I5), each >= 0"),
-    "weights_qdot": ParamDoc("stage weights on q_dot - q_dot_r, each >= 0"),
-    "weights_u": ParamDoc("stage weights on the wheel torques, each > 0"),
-    "torque_limit": ParamDoc("NMPC bound on each wheel torque (below the plant's saturation)",
-                             "N m", "(0, inf)"),
-    "tilt_limit_deg": ParamDoc("bound on |phi_x| and |phi_y| over the horizon", "deg",
-                               "(0, 90)"),
-    "use_cbf": ParamDoc("ablation: false removes the CBF obstacle constraints"),
-    "use_disturbance_compensation": ParamDoc("ablation: false ignores the ESO's d_hat"),
-    "cbf_lambda": ParamDoc("CBF decay rate lambda (Table 1); gamma = 1 - exp(-lambda step)",
-                           "1/s", "(0, inf)"),
-    "robot_radius": ParamDoc("added to every obstacle radius", "m", "[0, inf)"),
-    "safety_margin": ParamDoc("added as well (the CBF holds at the shooting nodes only)", "m",
-                              "[0, inf)"),
-    "max_obstacles": ParamDoc("obstacle slots in the problem (the nearest relevant ones)", "",
-                              "[0, inf)"),
-    "reach_speed": ParamDoc("speed the robot may add within the horizon (relevance test)",
-                            "m/s", "[0, inf)"),
-    "relevance_margin": ParamDoc("distance beyond reach at which an obstacle still counts", "m"),
-    "slack_weight_l1": ParamDoc("L1 penalty on the CBF slack", "1/m^2", "[0, inf)"),
-    "slack_weight_l2": ParamDoc("L2 penalty on the CBF slack", "1/m^4", "(0, inf)"),
-    "tilt_slack_weight_l1": ParamDoc("L1 penalty on the tilt-bound slack", "1/rad", "[0, inf)"),
-    "tilt_slack_weight_l2": ParamDoc("L2 penalty on the tilt-bound slack", "1/rad^2",
-                                     "(0, inf)"),
-    "time_budget": ParamDoc("set by nmpc_node (realtime mode only)", "wall s", derived=True),
-    "speed_limit": ParamDoc("bound on the ball speed over the horizon (soft rows, an octagon "
-                            "inscribed in the circle of this radius)", "m/s", "(0, inf)"),
-    "speed_margin": ParamDoc("the plan's speed rows use speed_limit minus this (room for the "
-                             "closed loop's ripple above the plan; < speed_limit)", "m/s",
-                             "[0, inf)"),
-    "speed_slack_weight_l1": ParamDoc("L1 penalty on the speed-bound slack", "s/m", "[0, inf)"),
-    "speed_slack_weight_l2": ParamDoc("L2 penalty on the speed-bound slack", "s^2/m^2",
-                                      "(0, inf)"),
-    "use_reference_governor": ParamDoc("a goal inside an obstacle becomes a stop point in front "
-                                       "of it (reference/governor.py)"),
-    "stop_distance": ParamDoc("distance of the governor's stop point outside the obstacle's "
-                              "safety radius", "m", "[0, inf)"),
-    "disturbance_decay": ParamDoc("time constant of d_hat's weight over the horizon; 0 holds it",
-                                  "s", "[0, inf)"),
-    "disturbance_filter": ParamDoc("time constant of the low-pass on d_hat between control steps; "
-                                   "0 uses it raw", "s", "[0, inf)"),
-})
+__all__ = ["Nmpc", "NmpcConfig", "NmpcResult", "StateEstimate"]
 
 
 @dataclass(frozen=True)
