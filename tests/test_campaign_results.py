@@ -165,3 +165,16 @@ def test_progress_bar_on_a_tty_and_lines_otherwise():
     assert out[0].startswith("[1/2] crossing_000_v1: completed, success, clearance 0.120 m")
     assert out[1].startswith("[2/2] crossing_000_v1: failed (node nmpc_node died), no success")
     assert "\r" not in plain.getvalue()
+
+
+def test_summary_counts_the_runs_above_the_speed_limit():
+    rows = [row_from_summary(_task(), "completed", "", dict(SUMMARY, max_speed_m_s=v), 10.0)
+            for v in (0.7, 1.0, 1.04, 2.5)]
+    text = summary_markdown(rows, "demo", speed_limit=1.0)
+    assert "| > 1 m/s |" in text
+    table = [ln for ln in text.splitlines() if ln.startswith("| crossing | use_cbf=false")]
+    # 1.0 m/s is at the limit, not above it; 1.04 and 2.5 are above
+    assert table and "| 2.50 | 2 | - |" in table[0], table
+    loose = summary_markdown(rows, "demo", speed_limit=3.0)
+    assert "| 2.50 | 0 | - |" in [ln for ln in loose.splitlines()
+                                   if ln.startswith("| crossing | use_cbf=false")][0]

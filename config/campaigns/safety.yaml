@@ -14,6 +14,7 @@ seed: 2026
 robot_radius: 0.15
 reach_tolerance_m: 0.15
 tilt_limit_deg: 20.0
+speed_limit_m_s: 1.0          # the controller's default nmpc.speed_limit; summary.md counts runs above it
 classes:
   - {name: crossing, runs: 45, disturbance: random, plant_mismatch: 0.2}       # 1-2 movers, 60-120 deg
   - {name: head_on, runs: 45, disturbance: random, plant_mismatch: 0.2}        # from ahead, 10-30 deg off

@@ -175,4 +175,5 @@ def write_summary(spec, rows, out: Path, engine: str, wall_s: float, planned: in
     notes = [f"spec `{spec.name}`, seed {spec.seed}: {len(rows)} of {planned} runs finished",
              f"executed on a {engine}; wall time of this invocation {wall_s:.0f} s "
              f"({wall_s / 60:.1f} min)"]
-    write_atomic(out / "summary.md", summary_markdown(rows, spec.name, notes, plots))
+    write_atomic(out / "summary.md", summary_markdown(rows, spec.name, notes, plots,
+                                                        spec.speed_limit_m_s))

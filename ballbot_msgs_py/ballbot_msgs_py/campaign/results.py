@@ -121,8 +121,9 @@ def _fmt(value, digits: int = 3) -> str:
     return f"{value:.{digits}f}"
 
 
-def group_stats(rows: Sequence[Mapping]) -> dict:
-    """Counts and distributions of one group of rows."""
+def group_stats(rows: Sequence[Mapping], speed_limit: float = math.inf) -> dict:
+    """Counts and distributions of one group of rows (``speed_limit`` [m/s]: runs above it are
+    counted as ``too_fast``)."""
     clear = [r["min_clearance_m"] for r in rows if _finite(r.get("min_clearance_m")) is not None]
     tilt = [r["max_tilt_deg"] for r in rows if _finite(r.get("max_tilt_deg")) is not None]
     speed = [r["max_speed_m_s"] for r in rows if _finite(r.get("max_speed_m_s")) is not None]
@@ -132,31 +133,36 @@ def group_stats(rows: Sequence[Mapping]) -> dict:
             "collisions": sum(r.get("collision") is True for r in rows),
             "clearance_p5": _pct(clear, 5), "clearance_median": _pct(clear, 50),
             "max_tilt": max(tilt) if tilt else None, "max_speed": max(speed) if speed else None,
+            "too_fast": sum(v > speed_limit for v in speed),
             "held": sum(r.get("stopped_and_held") is True for r in blocked),
             "blocked": len(blocked)}
 
 
 def summary_markdown(rows: Sequence[Mapping], title: str, notes: Sequence[str] = (),
-                     plots: Sequence[str] = ()) -> str:
-    """summary.md: a table per class x variant, totals per variant, the worst runs."""
+                     plots: Sequence[str] = (), speed_limit: float = 1.0) -> str:
+    """summary.md: a table per class x variant, totals per variant, the worst runs.
+
+    ``speed_limit`` [m/s]: the column "> speed limit" counts the runs whose ground-truth speed
+    exceeded it at any time."""
     lines = [f"# Campaign {title}", ""]
     lines += [f"- {n}" for n in notes]
     lines += ["", "Success = completed, no collision, upright, and reached (or, for a blocked "
               "goal, stopped and held).", ""]
     header = ("| class | variant | runs | completed | success | collisions | clearance p5 [m] "
-              "| clearance median [m] | max tilt [deg] | max speed [m/s] | stopped & held |")
-    lines += [header, "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+              f"| clearance median [m] | max tilt [deg] | max speed [m/s] "
+              f"| > {speed_limit:g} m/s | stopped & held |")
+    lines += [header, "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     classes = list(dict.fromkeys(r["class"] for r in rows))
     variants = list(dict.fromkeys(r["variant"] for r in rows))
 
     def line(label_a, label_b, group):
-        st = group_stats(group)
+        st = group_stats(group, speed_limit)
         rate = f"{st['success']}/{st['runs']} ({100.0 * st['success'] / st['runs']:.0f} %)"
         held = f"{st['held']}/{st['blocked']}" if st["blocked"] else "-"
         return (f"| {label_a} | {label_b} | {st['runs']} | {st['completed']} | {rate} | "
                 f"{st['collisions']} | {_fmt(st['clearance_p5'])} | "
                 f"{_fmt(st['clearance_median'])} | {_fmt(st['max_tilt'], 1)} | "
-                f"{_fmt(st['max_speed'], 2)} | {held} |")
+                f"{_fmt(st['max_speed'], 2)} | {st['too_fast']} | {held} |")
 
     for cls in classes:
         for variant in variants:

@@ -11,6 +11,7 @@ Format (every key but ``classes`` optional; defaults in brackets)::
     max_obstacle_speed: 0.8          # m/s [0.8], and at most 0.8
     reach_tolerance_m: 0.15          # m [0.15], "reached": final error at most this
     tilt_limit_deg: 20.0             # deg [20], "upright": max tilt at most this
+    speed_limit_m_s: 1.0             # m/s [1.0], summary.md counts the runs faster than this
     run_timeout_s: 900               # wall s per run [120 + 60 x sim duration]
     classes:                         # one entry per scenario class
       - name: crossing               # a name of your choice (a column of the results)
@@ -142,6 +143,7 @@ class CampaignSpec:
     max_obstacle_speed: float = MAX_OBSTACLE_SPEED
     reach_tolerance_m: float = 0.15
     tilt_limit_deg: float = 20.0
+    speed_limit_m_s: float = 1.0
     run_timeout_s: float | None = None
 
     def variant_list(self) -> list[Variant]:
@@ -232,7 +234,8 @@ def spec_from_mapping(data: Any, default_name: str = "campaign") -> CampaignSpec
                                     ("max_obstacle_speed", MAX_OBSTACLE_SPEED, 0.0,
                                      MAX_OBSTACLE_SPEED),
                                     ("reach_tolerance_m", 0.15, 0.0, 10.0),
-                                    ("tilt_limit_deg", 20.0, 0.0, 90.0)):
+                                    ("tilt_limit_deg", 20.0, 0.0, 90.0),
+                                    ("speed_limit_m_s", 1.0, 0.0, 100.0)):
         value = _number(data.get(key, default), key)
         _check(low <= value <= high, key, f"must be in [{low:g}, {high:g}], got {value:g}")
         floats[key] = value
