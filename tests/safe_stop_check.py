@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ballbot_msgs_py.analysis.motion_metrics import windowed_speed
 from ballbot_msgs_py.stamps import NS_PER_S as NS
 
 
@@ -31,18 +32,6 @@ class StopFigures:
         return (f"speed {self.speed_before:.3f} m/s at the cause, < threshold after "
                 f"{self.stop_delay:.2f} s, hold drift {self.hold_drift:.3f} m over "
                 f"{self.t_stop:.2f}..end, max tilt {self.max_tilt_deg:.2f} deg")
-
-
-def windowed_speed(t: np.ndarray, v: np.ndarray, window: float) -> np.ndarray:
-    """|mean velocity over (t - window, t]| for every sample (NaN for the first window)."""
-    c = np.concatenate([np.zeros((1, 2)), np.cumsum(v, axis=0)])
-    out = np.full(t.size, np.nan)
-    start = np.searchsorted(t, t - window, side="right")
-    full = t - t[0] >= window - 1e-9
-    n = np.arange(1, t.size + 1) - start
-    mean = (c[1:] - c[start]) / np.maximum(n, 1)[:, None]
-    out[full] = np.hypot(mean[full, 0], mean[full, 1])
-    return out
 
 
 def stop_figures(truth, t_cause_ns: int, t_end_hold_ns: int, threshold: float = 0.05,

@@ -129,6 +129,7 @@ def test_interrupted_campaign_leaves_nothing_running_and_resumes(tmp_path):
     stderr = _stop_after(first, runs / "crossing_000_v0" / "result.json", signal.SIGINT)
     assert first.returncode == 130, stderr
     assert "interrupted" in stderr and "resume" in stderr
+    assert stderr.count("crossing_000_v0:") == 1, stderr      # reported once, not again on stop
     assert _processes_mentioning(str(out)) == []
     kept = (runs / "crossing_000_v0" / "result.json").stat().st_mtime_ns
     assert [r["run_id"] for r in _rows(out)] == ["crossing_000_v0"]

@@ -178,3 +178,19 @@ def test_summary_counts_the_runs_above_the_speed_limit():
     loose = summary_markdown(rows, "demo", speed_limit=3.0)
     assert "| 2.50 | 0 | - |" in [ln for ln in loose.splitlines()
                                    if ln.startswith("| crossing | use_cbf=false")][0]
+
+
+def test_a_hold_shaken_at_10_hz_is_a_hold_a_slow_drift_is_not():
+    # the paper's D(t) shakes a ball at rest at 10 Hz: 0.09 m/s peaks, 1.4 mm of motion
+    t, x = _approach(stop_x=2.40, t_stop=6.0)
+    shake = 0.09 / (2 * math.pi * 10.0) * np.sin(2 * math.pi * 10.0 * t) * (t > 6.0)
+    q, qd = _states(t, x + shake, np.zeros_like(x))
+    assert np.abs(qd[t > 7.0, 0]).max() > 0.08                 # instantaneous: above 0.05 m/s
+    assert mm.windowed_speed(t, qd)[t > 7.0].max() < 0.01       # whole periods cancel
+    out = mm.stop_and_hold(t, q[:, :2], qd, CENTRE, np.zeros(2), RADIUS, RR)
+    assert out["stopped_and_held"] is True
+    # the same shaking on a drift of 0.06 m/s towards the obstacle is no hold
+    drift = np.where(t > 6.0, 0.06 * (t - 6.0), 0.0)
+    q, qd = _states(t, np.minimum(x + drift, 2.54) + shake, np.zeros_like(x))
+    assert mm.stop_and_hold(t, q[:, :2], qd, CENTRE, np.zeros(2), RADIUS, RR)[
+        "stopped_and_held"] is False

@@ -10,7 +10,10 @@
     - it arrives: ``d(t) <= STOP_BAND_M`` (0.3 m) at some first time ``t_a``;
     - it holds: from some ``t_s <= t_a + SETTLE_S`` (3 s) to the end, the speed stays below
       ``HOLD_SPEED_M_S`` (0.05 m/s) and ``0 <= d(t) <= STOP_BAND_M``, for at least
-      ``MIN_HOLD_S`` (1 s);
+      ``MIN_HOLD_S`` (1 s). The speed of a hold is the norm of the *mean* ball velocity over
+      the last ``HOLD_WINDOW_S`` (0.5 s, :func:`windowed_speed`): the paper's disturbance D(t)
+      (eq. 26) shakes a ball at rest at 10 Hz (instantaneous speeds up to ~0.1 m/s, a
+      millimetre of motion); a window of whole periods cancels that shaking but not a drift;
     - it does not orbit: after ``t_a`` its bearing seen from the obstacle's centre spans at most
       ``MAX_ORBIT_DEG`` (45 deg).
 """
@@ -26,12 +29,33 @@ HOLD_SPEED_M_S = 0.05
 SETTLE_S = 3.0
 MIN_HOLD_S = 1.0
 MAX_ORBIT_DEG = 45.0
+HOLD_WINDOW_S = 0.5
 
 
 def planar_speeds(q_dot: np.ndarray) -> np.ndarray:
     """``||(x_dot, y_dot)||`` per sample (N,) [m/s] from q_dot (N, 5)."""
     qd = np.asarray(q_dot, dtype=float).reshape(-1, 5)
     return np.linalg.norm(qd[:, :2], axis=1)
+
+
+def windowed_speed(t: np.ndarray, v: np.ndarray, window: float = HOLD_WINDOW_S) -> np.ndarray:
+    """``|mean planar velocity over (t - window, t]|`` per sample (N,) [m/s].
+
+    ``t`` (N,) increasing sample times [s]; ``v`` (N, >= 2) velocities, the first two columns
+    planar [m/s]. NaN for the samples of the first window.
+    """
+    t = np.asarray(t, dtype=float).reshape(-1)
+    v = np.asarray(v, dtype=float).reshape(t.size, -1)[:, :2]
+    c = np.concatenate([np.zeros((1, 2)), np.cumsum(v, axis=0)])
+    out = np.full(t.size, np.nan)
+    if t.size == 0:
+        return out
+    start = np.searchsorted(t, t - window, side="right")
+    full = t - t[0] >= window - 1e-9
+    n = np.arange(1, t.size + 1) - start
+    mean = (c[1:] - c[start]) / np.maximum(n, 1)[:, None]
+    out[full] = np.hypot(mean[full, 0], mean[full, 1])
+    return out
 
 
 def max_speed(q_dot: np.ndarray) -> float | None:
@@ -88,7 +112,8 @@ def stop_and_hold(times: np.ndarray, positions: np.ndarray, q_dot: np.ndarray,
     out["arrived_s"] = float(t[a])
     bearing = np.unwrap(np.arctan2(rel[a:, 1], rel[a:, 0]))
     out["orbit_deg"] = float(math.degrees(bearing.max() - bearing.min()))
-    ok = (planar_speeds(q_dot) < HOLD_SPEED_M_S) & (d >= 0.0) & (d <= STOP_BAND_M)
+    hold_speed = windowed_speed(t, np.asarray(q_dot, dtype=float).reshape(-1, 5))
+    ok = (hold_speed < HOLD_SPEED_M_S) & (d >= 0.0) & (d <= STOP_BAND_M)
     # the first sample from which every later sample is ok
     bad = np.flatnonzero(~ok)
     s = 0 if bad.size == 0 else int(bad[-1]) + 1

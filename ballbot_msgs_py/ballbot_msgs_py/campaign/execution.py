@@ -156,6 +156,7 @@ def _run_local(tasks, collector, jobs, token) -> bool:
     pool = concurrent.futures.ThreadPoolExecutor(max_workers=jobs,
                                                  thread_name_prefix="ballbot-run")
     futures = {pool.submit(execute, t): t for t in tasks}
+    collected = set()
     try:
         for future in concurrent.futures.as_completed(futures):
             task = futures[future]
@@ -164,13 +165,16 @@ def _run_local(tasks, collector, jobs, token) -> bool:
             except Exception as exc:    # execute() never raises; a bug must not stop the rest
                 result = _crashed(task, exc)
             collector.add(task, result)
+            collected.add(future)
         return True
     except (KeyboardInterrupt, _Interrupt):
         request_stop(token)
         for future in futures:
             future.cancel()
-        # running runs see the stop, SIGINT their `ballbot run` and return within its grace
-        for future in concurrent.futures.as_completed([f for f in futures if not f.cancelled()]):
+        # running runs see the stop, SIGINT their `ballbot run` and return within its grace;
+        # the ones already collected are not reported twice
+        running = [f for f in futures if not f.cancelled() and f not in collected]
+        for future in concurrent.futures.as_completed(running):
             if future.exception() is None and future.result()["row"]["status"] != "interrupted":
                 collector.add(futures[future], future.result())
         return False
