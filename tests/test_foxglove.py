@@ -96,8 +96,12 @@ def test_foxglove_libraries_decode_every_message_of_a_run_bag(live_run, node_js)
     assert res.returncode == 0, res.stderr[-2000:]
     read = json.loads(res.stdout)
     counts = {topic: entry["count"] for topic, entry in read["topics"].items()}
-    assert counts == metadata_counts(bag)
-    assert read["statistics"] == counts
+    # a topic the recorder discovered but that carried nothing (e.g. /parameter_events, which
+    # depends on discovery timing) is in metadata.yaml with 0 messages and has no messages to
+    # decode: every topic with messages must agree exactly
+    assert ({t: n for t, n in counts.items() if n}
+            == {t: n for t, n in metadata_counts(bag).items() if n})
+    assert {t: n for t, n in read["statistics"].items() if n} == {t: n for t, n in counts.items() if n}
     assert counts["/ballbot/ground_truth/state"] == int(round(DURATION * 100)) + 1
     for topic in ("/tf", "/tf_static", "/robot_description", "/ballbot/obstacles"):
         assert counts.get(topic, 0) > 0, topic
