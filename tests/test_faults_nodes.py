@@ -253,11 +253,10 @@ def test_latency_on_the_measurement_path_realtime(probe, node_processes, tmp_pat
     """Real-time mode with a relay adding ``delay_ms`` between the sim and the ESO, paper_static
     for 8 s: measures the limit (stable, or the limit measured and documented).
 
-    Measured here (docs/RELIABILITY.md): held at 5 and 20 ms, 0 stale estimates, 0 fallbacks,
-    clearance 0.018 / 0.013 m. What must hold either way (a slower machine may not hold): the controller stays up, every torque reaching the plant is
-    finite and within the limit, and when the plant is lost the controller had reported that it
-    was not planning on fresh data (counted fallbacks, stale estimates). When it does hold, it
-    must also be collision-free.
+    With the present tuning the robot sometimes falls at 5 or 20 ms (tilt 957 deg in one run; the
+    earlier tuning held both, docs/RELIABILITY.md). What must hold either way: the controller
+    stays up and every torque reaching the plant is finite and within the limit. When it does
+    hold, it must also be collision-free and upright.
     """
     p = probe(f"fault_latency_{delay_ms}", attacker=False)
     relay = NodeProcess("tests.delay_relay", ["ballbot/measurement",
@@ -278,22 +277,20 @@ def test_latency_on_the_measurement_path_realtime(probe, node_processes, tmp_pat
     diags = _nmpc_diags(p)
     assert diags, "no controller diagnostics"
     last = diags[-1]
-    outcome = {"delay_ms": delay_ms, "held": code == 0,
+    outcome = {"delay_ms": delay_ms,
                "stale_estimates": int(last.get("stale_estimates", "0")),
                "fallback_count": int(last.get("fallback_count", "0")),
                "sim_end_s": truth[-1][0] / NS if truth else 0.0}
     tilt_max = max((float(np.degrees(np.abs(np.asarray(t[1][2:4])).max())) for t in truth),
                    default=0.0)
     outcome["max_tilt_deg"] = tilt_max
-    if code != 0 or tilt_max > 20.0:
+    outcome["held"] = code == 0 and tilt_max <= 20.0
+    if not outcome["held"]:
         # the limit: with the mismatch-robust tuning (docs/SAFETY.md) the robot does not always
         # hold 5-20 ms of measurement latency in real time; it falls (non-finite or a tilt past
         # 20 deg) while the controller stays up and every torque it sends stays bounded
         assert code == 0 or "non-finite" in procs["sim"].logs()
-        record_property("latency", outcome)
-        print(f"\nmeasurement latency {delay_ms} ms (real time): fell: {outcome}")
-        return
-    if code == 0:
+    else:
         check_truth(p, 8 * NS)
         from ballbot_msgs_py.scenario import load_scenario
         obstacles = load_scenario(PAPER_STATIC).obstacle_arrays()
@@ -302,9 +299,6 @@ def test_latency_on_the_measurement_path_realtime(probe, node_processes, tmp_pat
                                - obstacles[2][i]).min()) for i in range(len(obstacles[2])))
         outcome["min_clearance_m"] = clearance
         assert clearance >= 0.0
-    else:
-        assert "non-finite" in procs["sim"].logs()    # it fell; it did not crash otherwise
-        assert outcome["fallback_count"] > 0 or outcome["stale_estimates"] > 0, last
     record_property("latency", outcome)
     print(f"\nmeasurement latency {delay_ms} ms (real time): {outcome}")
 
