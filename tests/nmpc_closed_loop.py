@@ -32,13 +32,15 @@ def run(controller: Nmpc, model: BallbotModel, x0, reference, obstacles, duratio
         disturbance: str = "paper", robot_radius: float = 0.0) -> dict:
     """Simulate ``duration`` s; obstacles as (position, velocity, radius) at t = 0.
 
-    Returns arrays ``t``, ``x`` (K+1, 10), ``u`` (K, 3), ``solve_time`` (K,), the clearance
-    ``min_h`` (true positions vs true obstacles, every control instant) and the fallback count.
+    Returns arrays ``t``, ``x`` (K+1, 10), ``u`` (K, 3), the step's wall time ``solve_time``
+    (K,) [s] and its CPU time ``cpu_time`` (K,) [s] (this thread's: what the step cost, however
+    loaded a shared machine is), the clearance ``min_h`` (true positions vs true obstacles, every
+    control instant) and the fallback count.
     """
     f = plant(model, disturbance)
     x = np.asarray(x0, dtype=float)
     steps = int(round(duration / 0.02))
-    xs, us, times, hs = [x], [], [], []
+    xs, us, times, cpu, hs = [x], [], [], [], []
     obs_pos = np.array([o[0] for o in obstacles], dtype=float).reshape(-1, 2)
     obs_vel = np.array([o[1] for o in obstacles], dtype=float).reshape(-1, 2)
     obs_rad = np.array([o[2] for o in obstacles], dtype=float).reshape(-1)
@@ -48,8 +50,9 @@ def run(controller: Nmpc, model: BallbotModel, x0, reference, obstacles, duratio
         t = t_ns * 1e-9
         seen = [ObstacleEstimate(i, obs_pos[i] + obs_vel[i] * t, obs_vel[i], obs_rad[i], t_ns)
                 for i in range(obs_pos.shape[0])]
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         res = controller.step(StateEstimate(t_ns, x), reference, seen)
+        cpu.append(time.thread_time() - c0)
         times.append(time.perf_counter() - t0)
         fallback = res.fallback_count
         if obs_pos.shape[0]:
@@ -61,6 +64,7 @@ def run(controller: Nmpc, model: BallbotModel, x0, reference, obstacles, duratio
         us.append(res.u)
     x_arr = np.array(xs)
     return {"x": x_arr, "u": np.array(us), "solve_time": np.array(times),
+            "cpu_time": np.array(cpu),
             "min_clearance": min(hs) if hs else np.inf,
             "peak_tilt_deg": float(np.degrees(np.max(np.abs(x_arr[:, 2:4])))),
             "final_error": float(np.hypot(x_arr[-1, 0] - 3.0, x_arr[-1, 1] - 3.0)),
