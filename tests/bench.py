@@ -18,8 +18,8 @@ from pathlib import Path
 from tests.ros_harness import isolate_environment
 
 AREAS = ("sim", "eso", "nmpc", "nmpc_qp", "obstacles", "bag", "messaging", "closed_loop", "foxglove")
-#: Areas run only when named with --only: IPOPT's JIT build of the exact Hessian alone took over
-#: 15 minutes on this 2-core machine under load, too long for every `make bench`.
+#: Areas run only when named with --only: nmpc_baselines takes about 4 minutes on this 2-core
+#: machine, 9 with an empty compile cache (its compiled IPOPT alone builds for 2.5 minutes).
 EXTRA_AREAS = ("nmpc_baselines",)
 
 

@@ -17,8 +17,9 @@ of the step (``time.thread_time``: the shared machine's load does not enter):
 
 Then the scaling figure: the step's median / p95 against the obstacles in the scene
 (1, 4, 10, 40, 200) at N = 10, and against N (10, 20, 40; 0.1 s steps) with the paper's two
-obstacles, each row two closed loops pooled, with the relevance filter's and the reference
-governor's own CPU time per step (both part of the step) beside it. Writes
+obstacles, each row two closed loops pooled, with the CPU time per step of the parts that grow
+with the scene beside it: the obstacle estimates' conversion to arrays, the relevance filter
+and the reference governor (all part of the step). Writes
 ``out/nmpc_scaling.png``. Benchmarks measure; they never assert.
 
 Not part of the default ``make bench``: ``python -m tests.bench --only nmpc_baselines``
@@ -32,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ballbot_control.nmpc import cbf
 from ballbot_control.nmpc.controller import Nmpc, NmpcConfig
 from ballbot_control.nmpc.solvers import IpoptSolver
 from ballbot_sim.dynamics import BallbotModel
@@ -87,21 +89,25 @@ def _closed_loop(ctrl: Nmpc, model, x0, ref, obstacles, steps: int,
     Repeats spread a row over more of the shared machine's load swings; the loop itself is
     deterministic, so cost and clearance are the first run's.
     """
-    solves, relevance, governor, cpu, walls, runs = [], [], [], [], [], []
+    solves, arrays, relevance, governor = [], [], [], []
+    records = (solves, arrays, relevance, governor)
+    cpu, walls, runs = [], [], []
     for _ in range(repeats):
         ctrl.reset()
-        marks = len(solves), len(relevance), len(governor)
+        marks = [len(r) for r in records]
         restore = [_cpu_timed(ctrl.solver, "solve", solves)]
-        # the relevance filter and the reference governor: private methods of the step
-        for name, record in (("_relevant", relevance), ("_govern", governor)):
-            if hasattr(ctrl, name):
-                restore.append(_cpu_timed(ctrl, name, record))
+        # the obstacle list's conversion to arrays, the relevance filter and the reference
+        # governor: the parts of the step that grow with the obstacles in the scene
+        for obj, name, record in ((cbf, "obstacle_arrays", arrays), (ctrl, "_relevant", relevance),
+                                  (ctrl, "_govern", governor)):
+            if hasattr(obj, name):
+                restore.append(_cpu_timed(obj, name, record))
         try:
             runs.append(cl.run(ctrl, model, x0, ref, obstacles, steps * CONTROL_PERIOD))
         finally:
             for undo in restore:
                 undo()
-        for record, mark in zip((solves, relevance, governor), marks):
+        for record, mark in zip(records, marks):
             del record[mark:mark + 1]                  # the cold first step
         cpu.append(runs[-1]["cpu_time"][1:] * 1e3)
         walls.append(runs[-1]["solve_time"][1:] * 1e3)
@@ -116,7 +122,7 @@ def _closed_loop(ctrl: Nmpc, model, x0, ref, obstacles, steps: int,
            "fallbacks": int(out["fallback_count"]),
            "min_clearance_m": clearance, "tracking_cost": cost,
            "peak_tilt_deg": out["peak_tilt_deg"]}
-    for key, record in (("relevance", relevance), ("governor", governor)):
+    for key, record in (("arrays", arrays), ("relevance", relevance), ("governor", governor)):
         if record:
             ms = np.array([r[0] for r in record]) * 1e3
             fig[f"{key}_median_ms"] = float(np.median(ms))
@@ -211,20 +217,23 @@ def scaling(quick: bool, figure: Path) -> dict:
         config = NmpcConfig(horizon=round(step * n, 9))
         out["stages"][n], _ = _closed_loop(Nmpc(config, model), model, x0, ref, scene(2), steps,
                                            SCALING_REPEATS)
-    print("| scene | median ms | p95 ms | relevance filter median / p95 ms "
-          "| reference governor median / p95 ms | min clearance m | fallbacks |")
-    print("|---|---|---|---|---|---|---|")
+    print("| scene | median ms | p95 ms | obstacle arrays median / p95 ms "
+          "| relevance filter median / p95 ms | reference governor median / p95 ms "
+          "| min clearance m | fallbacks |")
+    print("|---|---|---|---|---|---|---|---|")
     rows = [(f"{c} obstacles, N = 10", f) for c, f in out["obstacles"].items()]
     rows += [(f"2 obstacles, N = {n} (T = {n * step:g} s)", f) for n, f in out["stages"].items()]
     for label, f in rows:
-        rel, gov = (f"{f[k + '_median_ms']:.3f} / {f[k + '_p95_ms']:.3f}"
-                    if k + "_median_ms" in f else "-" for k in ("relevance", "governor"))
-        print(f"| {label} | {f['median_ms']:.2f} | {f['p95_ms']:.2f} | {rel} | {gov} | "
+        arr, rel, gov = (f"{f[k + '_median_ms']:.3f} / {f[k + '_p95_ms']:.3f}"
+                         if k + "_median_ms" in f else "-"
+                         for k in ("arrays", "relevance", "governor"))
+        print(f"| {label} | {f['median_ms']:.2f} | {f['p95_ms']:.2f} | {arr} | {rel} | {gov} | "
               f"{f['min_clearance_m']:.4f} | {f['fallbacks']} |")
     print(f"\nCPU time of the step over {SCALING_REPEATS} x {steps - 1} steps each "
           "(paper_static's reference; scene: the paper's two obstacles, then random ones off "
-          "the path; 1 obstacle: the first only). The relevance filter's and the reference "
-          "governor's times are part of the step.")
+          "the path; 1 obstacle: the first only). The obstacle arrays (the estimates "
+          "converted, cbf.obstacle_arrays), the relevance filter and the reference governor are "
+          "part of the step.")
     _plot(out, figure)
     print(f"wrote {figure}")
     return out
@@ -238,6 +247,7 @@ def _plot(out: dict, figure: Path) -> None:
     fig, (ax_obs, ax_n) = plt.subplots(1, 2, figsize=(9, 3.6), constrained_layout=True)
     counts = sorted(out["obstacles"])
     for key, label in (("median_ms", "step median"), ("p95_ms", "step p95"),
+                       ("arrays_median_ms", "obstacle arrays median"),
                        ("relevance_median_ms", "relevance filter median"),
                        ("governor_median_ms", "reference governor median")):
         ax_obs.plot(counts, [out["obstacles"][c].get(key, np.nan) for c in counts], "o-",

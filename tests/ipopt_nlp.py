@@ -5,16 +5,18 @@
 1.1 million SX instructions: IPOPT's exact Hessian of the Lagrangian became 408 MB of C
 (``expand=True``; 65 MB without), which the compiler did not finish in 15 minutes here.
 
-:func:`compiled_ipopt` poses the same problem, the same ``w``, ``p``, cost, bounds and rows in
+:class:`CompiledIpopt` poses the same problem, the same ``w``, ``p``, cost, bounds and rows in
 the same order, with the stage composed in MX of four calls to the continuous dynamics
 ``model.forward_dynamics`` (an SX function). CasADi's algorithmic differentiation then works
 through the calls, so the Hessian's code holds the dynamics' second derivatives once instead of
 the whole RK4 chain's. All of IPOPT's functions (``nlp_f, nlp_g, nlp_grad_f, nlp_jac_g`` and,
-for the exact Hessian, ``nlp_hess_l``) are generated as one C file, compiled with ``-O2`` into
-``<cache>/nmpc_ipopt_<hessian>_<hash>.so`` (the cache of
+for the exact Hessian, ``nlp_hess_l``) are generated as one C file (19 MB with the exact Hessian,
+6.5 MB without), compiled with ``-O1`` (about 2.5 and 0.4 minutes here; ``-O2`` took 2 minutes
+for the smaller file alone) into ``<cache>/nmpc_ipopt_<hessian>_<hash>.so`` (the cache of
 :mod:`ballbot_msgs_py.codegen_cache`; the hash covers the generated code, the flags and CasADi's
 version, so a changed problem is rebuilt) and loaded by ``casadi.nlpsol`` from that file.
-:func:`check_same_nlp` compares the two formulations' rows and cost at random points.
+:func:`check_same_nlp` compares the two formulations' rows at random points (the cost is the
+problem's own expression).
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ from ballbot_control.nmpc.solvers import IpoptSolver
 from ballbot_msgs_py import codegen_cache
 from ballbot_sim.dynamics import N_Q, N_U, N_X
 
+#: compiler flags (part of the cache key)
 FLAGS = ("-O1",)
 
 
@@ -128,6 +131,8 @@ class CompiledIpopt(IpoptSolver):
     NLP of ``ctrl``'s problem (see the module docstring)."""
 
     def __init__(self, ctrl, hessian: str, warm_start: bool):
+        # IpoptSolver.__init__ is not called: it would build (expand) the package's own NLP,
+        # 10 s here, only to be replaced; solve() needs just the attributes set below
         pr, cfg = ctrl.problem, ctrl.config
         self.problem, self.warm_start, self._jit_dir = pr, warm_start, None
         self.lam_x = self.lam_g = None
