@@ -22,6 +22,8 @@ nmpc_node:
       horizon: 1.0              # s, prediction horizon T (Table 1: 0.5 s; 1.0 s measured
                                 # needed to brake within the speed limit, docs/SAFETY.md)
       step: 0.1                 # s, shooting interval (N = horizon / step = 10)
+      short_first_interval: true  # the first interval is one control period (constraints hold where
+                                # the command takes the robot before the next solve; docs/SAFETY.md)
       solver: sqp_rti           # sqp_rti (real-time iterations) | ipopt (the reference)
       qp_solver: hpipm          # QP of the RTI: hpipm (stage-wise, fastest measured) | piqp | osqp | qpoases | ...
       sqp_iterations: 1         # Gauss-Newton SQP iterations per control step

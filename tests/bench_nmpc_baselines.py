@@ -169,7 +169,7 @@ def baselines(quick: bool) -> dict:
         ctrl.solver = CompiledIpopt(ctrl, hessian, warm_start=True)
         builds[hessian] = {"build_s": round(time.monotonic() - t0, 1),
                            "compiled_now": ctrl.solver.built,
-                           "nlp_mismatch": ctrl.solver.mismatch, "so": ctrl.solver.path.name}
+                           "so": ctrl.solver.path.name}
         fig, _ = _closed_loop(ctrl, model, x0, ref, obstacles, steps)
         fig.update(hessian=hessian, **builds[hessian])
         rows[f"ipopt_compiled_warm/{hessian}"] = fig
@@ -194,8 +194,7 @@ def baselines(quick: bool) -> dict:
           f"sqp_rti/hpipm has tracking cost {cost:.4f} and min clearance {clearance:.4f} m. "
           "Compiled IPOPT set-up: "
           + ", ".join(f"{h} {b['build_s']:g} s "
-                      f"({'C compiled now' if b['compiled_now'] else 'cached'}; its rows "
-                      f"differ from the package's NLP by {b['nlp_mismatch']:.1e})"
+                      f"({'C compiled now' if b['compiled_now'] else 'cached'})"
                       for h, b in builds.items()) + ".")
     rows["speedup_vs_ipopt_best"] = speedup
     return rows

@@ -25,7 +25,8 @@ from ballbot_control.nmpc.controller import Nmpc, NmpcConfig, StateEstimate
 from ballbot_msgs_py.obstacle_markers import ObstacleEstimate
 from ballbot_msgs_py.scenario import load_scenario
 from ballbot_sim.dynamics import BallbotModel, ModelParams
-from tests.nmpc_closed_loop import scenario as load_paper_style
+from ballbot_control.reference.trajectory import from_waypoints
+from ballbot_sim.sim_core import SimConfig, make_integrators
 
 SCENARIOS = Path(__file__).resolve().parent.parent / "config" / "scenarios"
 MEASUREMENT_S = 0.005
@@ -43,10 +44,20 @@ def run(name: str, mass=0.0, com=0.0, inertia=0.0, disturbance: str | None = Non
         config: NmpcConfig | None = None) -> dict:
     """One scenario file of config/scenarios; returns ground-truth figures (see the keys)."""
     sc = load_scenario(SCENARIOS / f"{name}.yaml")
-    x0, reference, obstacles, duration = load_paper_style(name)
+    out = run_scenario(sc, plant_params(mass, com, inertia), config, disturbance)
+    return dict(name=name, mass=mass, com=com, inertia=inertia, **out)
+
+
+def run_scenario(sc, plant: ModelParams, config: NmpcConfig | None = None,
+                 disturbance: str | None = None) -> dict:
+    """One loaded :class:`~ballbot_msgs_py.scenario.Scenario` against ``plant``."""
+    x0 = np.zeros(10)
+    x0[:5] = sc.initial_state
+    reference = from_waypoints(sc.reference.waypoints, sc.reference.speed)
+    obstacles = [(o.position, o.velocity, o.radius) for o in sc.obstacles]
+    duration = sc.duration
     model = BallbotModel()
-    step = BallbotModel(plant_params(mass, com, inertia)).integrator(
-        0.001, 5, disturbance or sc.disturbance)
+    step = make_integrators(SimConfig(model=plant, disturbance=disturbance or sc.disturbance))[0]
     controller = Nmpc((config or NmpcConfig()).replace(robot_radius=sc.robot_radius), model)
     controller.warm_up(keep=True)
     eso = ExtendedStateObserver(model, EsoConfig(sample_period=MEASUREMENT_S))
@@ -80,8 +91,7 @@ def run(name: str, mass=0.0, com=0.0, inertia=0.0, disturbance: str | None = Non
         gap = np.hypot(X[:, None, 0] - c[..., 0], X[:, None, 1] - c[..., 1])
         clearance = float((gap - rad[None] - sc.robot_radius).min())
     goal = np.asarray(sc.reference.waypoints[-1])
-    return dict(name=name, mass=mass, com=com, inertia=inertia,
-                disturbance=disturbance or sc.disturbance, t_end=round(float(T[-1]), 2),
+    return dict(disturbance=disturbance or sc.disturbance, t_end=round(float(T[-1]), 2),
                 clearance=round(clearance, 4),
                 tilt=round(float(np.degrees(np.hypot(X[:, 2], X[:, 3])).max()), 2),
                 speed=round(float(speed.max()), 3),

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from ballbot_control.nmpc.controller import Nmpc, NmpcConfig, StateEstimate
+from ballbot_control.nmpc.fallback import SHIFTED_PLAN_MAX_S
 from ballbot_control.reference.trajectory import HoldPosition, from_waypoints
 from ballbot_msgs_py.errors import ConfigError
 from ballbot_sim.dynamics import BallbotModel
@@ -24,15 +25,17 @@ def free_controller():
     return Nmpc(NmpcConfig(**UNBOUNDED), MODEL)
 
 
-def test_first_control_matches_discrete_lqr_near_upright(free_controller):
-    # Unconstrained, terminal cost = DARE solution: the linear-quadratic part of the NMPC is
-    # exactly the infinite-horizon LQR of the RK4 linearization, so u_0 = -K x up to the
-    # model's nonlinearity, O(phi^2) ~ 1e-3 relative at 2 deg, and the QP tolerance.
+def test_first_control_matches_discrete_lqr_near_upright():
+    # Unconstrained, terminal cost = DARE solution, equal intervals: the linear-quadratic part
+    # of the NMPC is exactly the infinite-horizon LQR of the RK4 linearization, so u_0 = -K x up
+    # to the model's nonlinearity, O(phi^2) ~ 1e-3 relative at 2 deg, and the QP tolerance.
+    # (The default's short first interval poses a different, finer problem.)
+    uniform = Nmpc(NmpcConfig(**UNBOUNDED, short_first_interval=False), MODEL)
     for x in (np.r_[0, 0, 0, np.radians(2), 0, 0, 0, 0, 0, 0],
               np.r_[0.05, -0.03, np.radians(-1.5), 0, 0, 0.1, 0, 0, 0.2, 0]):
-        free_controller.reset()
-        res = free_controller.step(StateEstimate(0, x), HoldPosition([0.0, 0.0]))
-        u_lqr = -free_controller.k_lqr @ x
+        uniform.reset()
+        res = uniform.step(StateEstimate(0, x), HoldPosition([0.0, 0.0]))
+        u_lqr = -uniform.k_lqr @ x
         assert res.success and res.fallback == "none"
         np.testing.assert_allclose(res.u, u_lqr, rtol=0, atol=1e-2 * np.abs(u_lqr).max())
 
@@ -103,16 +106,15 @@ def test_forced_failure_falls_back_to_shifted_plan_then_lqr():
     object.__setattr__(ctrl, "config", ctrl.config.replace(time_budget=0.0))
     f = cl.plant(MODEL, "none")
     kinds = []
-    # 4 s: 1 s of the shifted plan, then 3 s of the LQR (with the tilt-rate weights 1.0 it
-    # brakes from the plan's end more gently: 0.052 m/s left at 3 s, docs/SAFETY.md)
+    # 4 s: 0.2 s of the shifted plan (SHIFTED_PLAN_MAX_S), then 3.8 s of the LQR
     for k in range(1, 200):
         x = np.asarray(f(x, res.u, 0.0)).ravel()
         res = ctrl.step(StateEstimate(k * 20_000_000, x), HoldPosition([0.0, 0.0]))
         assert np.all(np.isfinite(res.u)) and np.all(np.abs(res.u) <= 5.0)
         assert not res.success
         kinds.append(res.fallback)
-    # the plan covers horizon / 20 ms control periods (j = 1 .. that - 1), then LQR
-    covered = int(round(ctrl.config.horizon / 0.02)) - 1
+    # the plan is replayed for SHIFTED_PLAN_MAX_S / 20 ms control periods (k = 1 .. that - 1)
+    covered = int(round(SHIFTED_PLAN_MAX_S / 0.02)) - 1
     assert kinds[:covered] == ["shifted"] * covered and set(kinds[covered:]) == {"lqr"}
     assert res.fallback_count == 199
     assert np.degrees(np.max(np.abs(x[2:4]))) < 1.0           # the LQR holds balance

@@ -339,8 +339,8 @@ class NmpcNode(Node):
         states = result.states
         # built only when someone listens (RViz, a recorder): it costs the controller's core
         if self.path_pub.get_subscription_count() > 0 and np.all(np.isfinite(states)):
-            dt_ns = int(round(self.controller.problem.dt * NS))
-            times = [estimate.stamp_ns + k * dt_ns for k in range(states.shape[0])]
+            times = [estimate.stamp_ns + int(round(t * NS))
+                     for t in self.controller.problem.node_times]
             self.path_pub.publish(path_msg(times, states[:, 0:2], self.config.frame_id,
                                            estimate.stamp_ns))
         if result.fallback != "none":

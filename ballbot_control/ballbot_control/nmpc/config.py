@@ -9,6 +9,8 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
+import numpy as np
+
 from ballbot_control.nmpc.solvers import SOLVERS
 from ballbot_msgs_py.config import require
 from ballbot_msgs_py.param_specs import ParamDoc, describe
@@ -23,6 +25,11 @@ class NmpcConfig:
     horizon: float = 1.0
     step: float = 0.1
     control_period: float = 0.02
+    #: the first shooting interval is one control period (the other N - 1 share the rest of the
+    #: horizon), so the CBF, speed and tilt rows hold at the state the command in force reaches
+    #: before the next solve; with N equal intervals they hold 0.1 s ahead only, and in between
+    #: the executed 20 ms can dip into a barrier or lunge past the speed bound (docs/SAFETY.md)
+    short_first_interval: bool = True
     solver: str = "sqp_rti"
     qp_solver: str = "hpipm"
     sqp_iterations: int = 1
@@ -120,6 +127,21 @@ class NmpcConfig:
         """Shooting intervals N."""
         return int(round(self.horizon / self.step))
 
+    @property
+    def interval_lengths(self) -> np.ndarray:
+        """The N shooting intervals [s], (N,): ``step`` each, or with ``short_first_interval``
+        one ``control_period`` first and the rest of the horizon split evenly."""
+        n = self.stages
+        if self.short_first_interval and n > 1 and self.control_period < self.step:
+            rest = (self.horizon - self.control_period) / (n - 1)
+            return np.array([self.control_period] + [rest] * (n - 1))
+        return np.full(n, self.step)
+
+    @property
+    def node_times(self) -> np.ndarray:
+        """Times of the N + 1 shooting nodes after the problem's start [s], (N + 1,)."""
+        return np.concatenate([[0.0], np.cumsum(self.interval_lengths)])
+
     def replace(self, **changes) -> "NmpcConfig":
         """A validated copy with some fields changed."""
         return dataclasses.replace(self, **changes)
@@ -128,6 +150,9 @@ class NmpcConfig:
 describe(NmpcConfig, {
     "horizon": ParamDoc("prediction horizon T (Table 1)", "s", "(0, inf)"),
     "step": ParamDoc("shooting interval; N = horizon / step must be whole", "s", "(0, inf)"),
+    "short_first_interval": ParamDoc("the first shooting interval is one control period (the "
+                                     "constraints then hold where the command takes the robot "
+                                     "before the next solve); the other N - 1 share the rest"),
     "control_period": ParamDoc("set by nmpc_node from control_rate", "s", derived=True),
     "solver": ParamDoc("sqp_rti (real-time iterations) or ipopt (the reference)"),
     "qp_solver": ParamDoc("QP solver of the RTI: " + ", ".join(QP_SOLVERS)),

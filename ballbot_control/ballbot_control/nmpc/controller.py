@@ -113,6 +113,15 @@ class NmpcResult:
     reference_blocked: int = 0
 
 
+#: A plan beyond any of these is no plan: the Gauss-Newton step diverged (a QP reported success
+#: with CBF slacks of 1e4 m^2 in a tilted-start run, measured), and it must neither be sent nor
+#: warm-start the next solve. Tilt [rad] (four times the bound), ball speed as a multiple of
+#: speed_limit, CBF slack [m^2] (a slack of 1 m^2 is a plan through the middle of an obstacle).
+PLAN_TILT_SANITY = math.radians(60.0)
+PLAN_SPEED_SANITY = 5.0
+PLAN_SLACK_SANITY = 1.0
+
+
 class Nmpc:
     """Receding-horizon CBF-NMPC: build once, :meth:`step` every control period."""
 
@@ -133,7 +142,7 @@ class Nmpc:
         self.n_slots = cfg.max_obstacles if cfg.use_cbf else 0
         self.problem = OcpProblem(model, cfg, self.terminal_weight, self.n_slots)
         self.solver = make_solver(self.problem, cfg)
-        self.fallback = Fallback(k_fb, cfg.step, cfg.torque_limit)
+        self.fallback = Fallback(k_fb, self.problem.node_times, cfg.torque_limit)
         self._w: np.ndarray | None = None
         self._w_t_ns = 0
         self.steps = 0
@@ -182,14 +191,15 @@ class Nmpc:
             w = np.zeros(pr.nw)
             w[pr.ix] = x0
             return w, True
-        shift = (t_ns - self._w_t_ns) * 1e-9 / pr.dt
+        elapsed = (t_ns - self._w_t_ns) * 1e-9
         xs, us = pr.states(self._w), pr.inputs(self._w)
-        grid = np.arange(pr.n + 1) + shift
+        nodes = pr.node_times
+        grid = nodes + elapsed                       # the new nodes on the old plan's clock
         w = np.zeros(pr.nw)
         for j in range(N_X):
-            w[pr.ix[:, j]] = np.interp(grid, np.arange(pr.n + 1), xs[:, j])
+            w[pr.ix[:, j]] = np.interp(grid, nodes, xs[:, j])
         for j in range(N_U):
-            w[pr.iu[:, j]] = np.interp(grid[:-1], np.arange(pr.n), us[:, j])
+            w[pr.iu[:, j]] = np.interp(grid[:-1], nodes[:-1], us[:, j])
         w[pr.ix[0]] = x0
         return w, False
 
@@ -255,7 +265,7 @@ class Nmpc:
         if delay > 0.0:
             x0 = self.predict(x0, d_hat, delay)
             t_ns += int(round(delay * 1e9))
-        times = t_ns * 1e-9 + pr.dt * np.arange(pr.n + 1)
+        times = t_ns * 1e-9 + pr.node_times
         x_ref = np.asarray(reference.sample(times), dtype=float).reshape(pr.n + 1, N_X)
         arrays = cbf.obstacle_arrays(obstacles, t_ns)
         blocked = 0
@@ -271,9 +281,15 @@ class Nmpc:
         solve_time = time.perf_counter() - t0
         late = cfg.time_budget is not None and solve_time > cfg.time_budget
         ok = ok and np.all(np.isfinite(w))
+        if ok and not self._plausible(w):
+            ok, status = False, "plan diverged (tilt, speed or CBF slack out of range)"
         self.steps += 1
         if ok:
             self._w, self._w_t_ns = w, t_ns   # warm start even when late
+        else:
+            # a one-iteration step from a diverged guess linearizes far from the truth (gaps of
+            # 1e7 made every following QP infeasible, measured); the next solve starts cold
+            self._w = None
         if ok and not late:
             inputs = pr.inputs(w)
             self.fallback.accept(inputs, t_ns)
@@ -282,6 +298,16 @@ class Nmpc:
         u, kind = self.fallback.command(x0, t_ns)   # a failed solve keeps the old warm start
         return self._result(u, w if ok else None, status + (" (late)" if late else ""), False,
                             iters, solve_time, rel, kind, blocked)
+
+    def _plausible(self, w: np.ndarray) -> bool:
+        """Whether the solution ``w`` is a plan at all (see :data:`PLAN_TILT_SANITY`)."""
+        pr = self.problem
+        states = pr.states(w)
+        if np.max(np.abs(states[:, 2:4])) > PLAN_TILT_SANITY:
+            return False
+        if np.max(np.hypot(states[:, 5], states[:, 6])) > PLAN_SPEED_SANITY * self.config.speed_limit:
+            return False
+        return not (self.n_slots and np.max(pr.slacks(w)) > PLAN_SLACK_SANITY)
 
     def fallback_step(self, estimate: StateEstimate, status: str) -> NmpcResult:
         """No solve (e.g. a stale real-time estimate): the LQR on the estimate, counted.
@@ -300,7 +326,7 @@ class Nmpc:
         goal = (np.asarray(reference.sample(np.array([end])), dtype=float).reshape(-1)[0:2]
                 if end is not None else x_ref[-1, 0:2])
         c, v, r, _ = arrays
-        out = govern(x_ref, pr.dt * np.arange(pr.n + 1), goal, x0[0:2], c, v,
+        out = govern(x_ref, pr.node_times, goal, x0[0:2], c, v,
                      r + cfg.robot_radius + cfg.safety_margin, cfg.stop_distance)
         return out.x_ref, out.blocked
 
@@ -327,7 +353,7 @@ class Nmpc:
         min_h = math.inf
         if rel is not None and rel.count and w is not None:
             slots = rel.slots.reshape(-1, cbf.SLOT_SIZE)[:rel.count]
-            h = cbf.barrier_values(states[:, 0:2], pr.dt * np.arange(pr.n + 1), slots[:, 0:2],
+            h = cbf.barrier_values(states[:, 0:2], pr.node_times, slots[:, 0:2],
                                    slots[:, 2:4], slots[:, 4])
             min_h = float(np.min(h))
         self.u_last = self.fallback.clip(u)

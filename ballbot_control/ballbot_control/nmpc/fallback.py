@@ -3,7 +3,8 @@
 Pure (numpy + scipy + CasADi). On a failed or late solve the controller uses, in order:
 
 1. the **shifted previous solution**: the input the last good solve planned for the current
-   time (``u_{j}`` with ``j = floor((t - t_solved) / dt)``), while ``j < N``;
+   time (``u_j`` of the interval ``[t_j, t_{j+1})`` holding ``t - t_solved``), for at most
+   :data:`SHIFTED_PLAN_MAX_S` after that solve;
 2. a **stabilizing LQR** about upright that holds balance and brakes: it regulates velocity and
    tilt to zero and the position to the point latched when the LQR took over.
 
@@ -12,13 +13,16 @@ Every command is finite and within the torque bounds (non-finite input state -> 
 
 from __future__ import annotations
 
-import math
-
 import casadi
 import numpy as np
 import scipy.linalg
 
 from ballbot_sim.dynamics import N_U, N_X
+
+#: s; how long a plan is replayed open loop before the LQR takes over. The ballbot is unstable
+#: (tilt time constant about 0.2 s): a whole 1 s horizon replayed from a 3 deg start left the
+#: LQR a state it could not catch (646 deg, measured), 0.2 s of replay stays within its reach
+SHIFTED_PLAN_MAX_S = 0.2
 
 
 def discrete_linearization(model, dt: float) -> tuple[np.ndarray, np.ndarray]:
@@ -50,15 +54,15 @@ class Fallback:
     ----------
     k_lqr : (3, 10) array
         LQR gain for the control period.
-    dt : float
-        Shooting interval of the stored plans [s].
+    node_times : (N + 1,) array
+        Shooting node times of the stored plans after their start [s].
     torque_limit : float
         |u_i| bound [N m].
     """
 
-    def __init__(self, k_lqr: np.ndarray, dt: float, torque_limit: float):
+    def __init__(self, k_lqr: np.ndarray, node_times, torque_limit: float):
         self.k_lqr = np.asarray(k_lqr, dtype=float)
-        self.dt = float(dt)
+        self.node_times = np.asarray(node_times, dtype=float).reshape(-1)
         self.torque_limit = float(torque_limit)
         self.plan: np.ndarray | None = None   # (N, 3) inputs of the last good solve
         self.plan_t_ns = 0
@@ -86,8 +90,9 @@ class Fallback:
     def command(self, x: np.ndarray, t_ns: int) -> tuple[np.ndarray, str]:
         """The fallback torque (3,) at state ``x`` and time ``t_ns``, and which kind was used."""
         if self.plan is not None:
-            j = int(math.floor((t_ns - self.plan_t_ns) * 1e-9 / self.dt + 1e-9))
-            if 0 <= j < self.plan.shape[0]:
+            elapsed = (t_ns - self.plan_t_ns) * 1e-9
+            j = int(np.searchsorted(self.node_times, elapsed + 1e-9, side="right")) - 1
+            if 0 <= j < self.plan.shape[0] and elapsed < SHIFTED_PLAN_MAX_S - 1e-9:
                 self.count_shifted += 1
                 return self.clip(self.plan[j]), "shifted"
         self.count_lqr += 1

@@ -45,11 +45,13 @@ from ballbot_msgs_py.codegen_cache import compiled
 from ballbot_sim.dynamics import N_Q, N_U, N_X
 
 
-def stage_sensitivity(model, dt: float, n_slots: int, gamma: float) -> casadi.Function:
-    """``(x, u, d, slots, tau) -> (x_next, A, B, c, C_x, C_u)`` for one RK4 stage.
+def stage_sensitivity(model, n_slots: int, cbf_lambda: float) -> casadi.Function:
+    """``(x, u, d, slots, tau, dt) -> (x_next, A, B, c, C_x, C_u)`` for one RK4 stage of
+    ``dt`` [s] starting ``tau`` [s] after the problem's start.
 
     ``x_next = F(x, u)`` (RK4 of ``f(x, u, 0) + [0; d]``), ``A = dF/dx`` (10, 10),
-    ``B = dF/du`` (10, 3), ``c`` the CBF residuals (M,) and their Jacobians (M, 10), (M, 3).
+    ``B = dF/du`` (10, 3), ``c`` the CBF residuals (M,) with ``1 - gamma = exp(-cbf_lambda dt)``
+    and their Jacobians (M, 10), (M, 3).
     """
     xs = casadi.SX.sym("x", N_X)
     us = casadi.SX.sym("u", N_U)
@@ -64,6 +66,8 @@ def stage_sensitivity(model, dt: float, n_slots: int, gamma: float) -> casadi.Fu
     d = casadi.MX.sym("d", N_Q)
     slots = casadi.MX.sym("slots", cbf.SLOT_SIZE * n_slots)
     tau = casadi.MX.sym("tau")
+    dt = casadi.MX.sym("dt")
+    keep = casadi.exp(-float(cbf_lambda) * dt)            # 1 - gamma over this interval
     eye = casadi.MX.eye(N_X)
     k1, a1, b1 = fjac(x, u, d)
     sx1, su1 = a1, b1
@@ -87,15 +91,15 @@ def stage_sensitivity(model, dt: float, n_slots: int, gamma: float) -> casadi.Fu
         e_now = x[0:2] - o_now
         e_next = x_next[0:2] - o_next
         r2 = slot[4] * slot[4]
-        c_list.append(casadi.sumsqr(e_next) - r2 - (1.0 - gamma) * (casadi.sumsqr(e_now) - r2))
+        c_list.append(casadi.sumsqr(e_next) - r2 - keep * (casadi.sumsqr(e_now) - r2))
         grad_now = casadi.vertcat(2 * e_now, casadi.MX.zeros(N_X - 2)).T
-        cx_list.append(2 * e_next.T @ a_d[0:2, :] - (1.0 - gamma) * grad_now)
+        cx_list.append(2 * e_next.T @ a_d[0:2, :] - keep * grad_now)
         cu_list.append(2 * e_next.T @ b_d[0:2, :])
     if n_slots:
         c, cx, cu = casadi.vertcat(*c_list), casadi.vertcat(*cx_list), casadi.vertcat(*cu_list)
     else:
         c, cx, cu = casadi.MX(0, 1), casadi.MX(0, N_X), casadi.MX(0, N_U)
-    return casadi.Function("nmpc_stage_sens", [x, u, d, slots, tau],
+    return casadi.Function("nmpc_stage_sens", [x, u, d, slots, tau, dt],
                            [x_next, a_d, b_d, c, cx, cu])
 
 
@@ -272,10 +276,12 @@ class RtiSolver:
         n, m = pr.n, pr.m
         self.n, self.m = n, m
         self.layout = layout if layout is not None else DenseLayout(problem)
-        stage = stage_sensitivity(pr.model, pr.dt, m, pr.gamma)
+        stage = stage_sensitivity(pr.model, m, pr.cbf_lambda)
         mapped = stage.map(n)
-        name = f"nmpc_rti_{n}x{int(round(pr.dt * 1e6))}us_{m}obs"
-        taus = casadi.DM(np.arange(n) * pr.dt).T
+        grid = "x".join(str(int(round(v * 1e6))) for v in sorted(set(pr.dts.tolist())))
+        name = f"nmpc_rti_{n}x{grid}us_{m}obs"
+        taus = casadi.DM(pr.node_times[:-1]).T
+        dts = casadi.DM(pr.dts).T
         self.h = self.layout.hessian
         self.backend = QpBackend(cfg.qp_solver, self.layout)
         self.iterations = cfg.sqp_iterations
@@ -294,7 +300,7 @@ class RtiSolver:
             slots = p[N_X + N_Q + N_X * (n + 1):]
             x_next, a_d, b_d, c, cx, cu = mapped(
                 states[:, :n], inputs, casadi.mtimes(d, casadi.DM(pr.d_scale).T),
-                casadi.repmat(slots, 1, n), taus)
+                casadi.repmat(slots, 1, n), taus, dts)
             a_nz = self.layout.jacobian_values(a_d, b_d, cx, cu)
             outs = [a_nz, *self.layout.qp_data_symbolic(w, p, x_next, c)]
             fn = casadi.Function(f"{name}_{self.layout.name}_qp", [w, p],
@@ -307,7 +313,7 @@ class RtiSolver:
         dm = casadi.MX.sym("d", N_Q)
         sm = casadi.MX.sym("slots", cbf.SLOT_SIZE * m)
         x_next, a_d, b_d, c, cx, cu = mapped(xm, um, casadi.mtimes(dm, casadi.DM(pr.d_scale).T),
-                                             casadi.repmat(sm, 1, n), taus)
+                                             casadi.repmat(sm, 1, n), taus, dts)
         a_qp = casadi.MX(self.layout.a_sparsity, self.layout.jacobian_values(a_d, b_d, cx, cu))
         fn = casadi.Function(name, [xm, um, dm, sm], [x_next, c, a_qp])
         self.stages = compiled(fn, enabled=cfg.compile)

@@ -110,22 +110,29 @@ class OcpProblem:
 
     def __init__(self, model, cfg, terminal_weight: np.ndarray, n_slots: int):
         n = cfg.stages
-        dt = cfg.step
-        self.n, self.dt, self.m = n, dt, n_slots
+        self.n, self.m = n, n_slots
+        #: shooting intervals (N,) and node times (N + 1,) [s] after the problem's start
+        self.dts = np.asarray(cfg.interval_lengths, dtype=float)
+        self.node_times = np.asarray(cfg.node_times, dtype=float)
         self.model = model
-        gamma = cbf.gamma_from_lambda(cfg.cbf_lambda, dt)
-        self.gamma = gamma
+        self.cbf_lambda = float(cfg.cbf_lambda)
+        #: CBF decay per interval, gamma_k = 1 - exp(-lambda dt_k) (N,)
+        self.gammas = np.array([cbf.gamma_from_lambda(cfg.cbf_lambda, dt) for dt in self.dts])
         # d_hat's weight per stage (N,): 1 held, or decaying with disturbance_decay [s] (a
         # mismatch's residual depends on state and input; held for a whole horizon it is wrong)
         tau = cfg.disturbance_decay
-        self.d_scale = np.exp(-dt * np.arange(n) / tau) if tau > 0.0 else np.ones(n)
+        self.d_scale = (np.exp(-self.node_times[:-1] / tau) if tau > 0.0 else np.ones(n))
 
-        # ---- one stage: x_{k+1} = F(x_k, u_k) and the CBF residuals -----------------------
-        xs = casadi.SX.sym("x", N_X)
-        us = casadi.SX.sym("u", N_U)
-        ds = casadi.SX.sym("d", N_Q)
-        slots_s = casadi.SX.sym("slots", cbf.SLOT_SIZE * n_slots)
-        tau_s = casadi.SX.sym("tau")
+        # ---- one stage: x_{k+1} = F(x_k, u_k) over dt_k, and the CBF residuals ------------
+        # composed in MX of four calls to the (SX) dynamics: differentiated twice (IPOPT's exact
+        # Hessian) the calls keep the dynamics' derivatives once, where an SX stage expands the
+        # whole RK4 chain (1.1 million instructions, 408 MB of C; tests/ipopt_nlp.py)
+        xs = casadi.MX.sym("x", N_X)
+        us = casadi.MX.sym("u", N_U)
+        ds = casadi.MX.sym("d", N_Q)
+        slots_s = casadi.MX.sym("slots", cbf.SLOT_SIZE * n_slots)
+        tau_s = casadi.MX.sym("tau")
+        dt = casadi.MX.sym("dt")
         zero_d = casadi.DM.zeros(N_Q)
         f = model.forward_dynamics
 
@@ -137,14 +144,15 @@ class OcpProblem:
         k3 = xdot(xs + dt / 2 * k2)
         k4 = xdot(xs + dt * k3)
         x_next = xs + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        keep = casadi.exp(-self.cbf_lambda * dt)          # 1 - gamma over this interval
         cbf_res = []
         for i in range(n_slots):
             slot = slots_s[cbf.SLOT_SIZE * i:cbf.SLOT_SIZE * (i + 1)]
             h_now = cbf.barrier(xs[0:2], slot, tau_s)
             h_next = cbf.barrier(x_next[0:2], slot, tau_s + dt)
-            cbf_res.append(h_next - (1.0 - gamma) * h_now)
-        cbf_out = casadi.vertcat(*cbf_res) if cbf_res else casadi.SX(0, 1)
-        self.stage = casadi.Function("nmpc_stage", [xs, us, ds, slots_s, tau_s],
+            cbf_res.append(h_next - keep * h_now)
+        cbf_out = casadi.vertcat(*cbf_res) if cbf_res else casadi.MX(0, 1)
+        self.stage = casadi.Function("nmpc_stage", [xs, us, ds, slots_s, tau_s, dt],
                                      [x_next, cbf_out])
 
         # ---- decision variables and parameters --------------------------------------------
@@ -167,10 +175,10 @@ class OcpProblem:
         o = N_X + N_Q
         XR = casadi.reshape(p[o:o + N_X * (n + 1)], N_X, n + 1)
         slots = p[o + N_X * (n + 1):]
-        taus = casadi.DM(np.arange(n) * dt).T
+        taus = casadi.DM(self.node_times[:-1]).T
         mapped = self.stage.map(n)
         x_next_all, cbf_all = mapped(X[:, :n], U, casadi.mtimes(d, casadi.DM(self.d_scale).T),
-                                     casadi.repmat(slots, 1, n), taus)
+                                     casadi.repmat(slots, 1, n), taus, casadi.DM(self.dts).T)
         g_parts = [X[:, 0] - x0, casadi.vec(X[:, 1:] - x_next_all)]
         if n_slots:
             g_parts.append(casadi.vec(cbf_all + S))
@@ -181,6 +189,16 @@ class OcpProblem:
         n_eq = N_X * (n + 1)
         self.soft_lb = np.tile(soft_lb, n)
         self.soft_ub = np.tile(soft_ub, n)
+        if self.dts[0] < self.dts[-1] - 1e-12:
+            # a short first interval (one control period): the ESO's ripple on the estimate
+            # moves its speed as much as the torque can, so its rows bound the speed at the limit
+            # itself, the margin for the ripple starting at node 2. (Without rows there the plan
+            # whipped the ball by 0.9 m/s within the 20 ms, measured: the wheels accelerate the
+            # ball directly while the body tilts back.)
+            speed = slice(4, self.n_soft)
+            scale = cfg.speed_limit / (cfg.speed_limit - cfg.speed_margin)
+            self.soft_lb[speed] = soft_lb[4:] * scale
+            self.soft_ub[speed] = soft_ub[4:] * scale
         self.lbg = np.concatenate([np.zeros(n_eq), np.zeros(n_slots * n), self.soft_lb])
         self.ubg = np.concatenate([np.zeros(n_eq), np.full(n_slots * n, np.inf), self.soft_ub])
 
@@ -188,8 +206,9 @@ class OcpProblem:
         wq = np.concatenate([cfg.weights_q, cfg.weights_qdot])
         wr = np.asarray(cfg.weights_u, dtype=float)
         e = X - XR
-        cost = dt * casadi.sum2(casadi.sum1(casadi.DM(wq) * e[:, :n] ** 2))
-        cost += dt * casadi.sum2(casadi.sum1(casadi.DM(wr) * U ** 2))
+        dts = casadi.DM(self.dts).T                       # (1, N): a Riemann sum over the grid
+        cost = casadi.sum2(dts * casadi.sum1(casadi.DM(wq) * e[:, :n] ** 2))
+        cost += casadi.sum2(dts * casadi.sum1(casadi.DM(wr) * U ** 2))
         e_n = e[:, n]
         cost += casadi.bilin(casadi.DM(terminal_weight), e_n, e_n)
         if n_slots:
