@@ -10,6 +10,7 @@ not from the controller's own figures:
   inside it for the closed loop's ripple through the ESO (docs/SAFETY.md);
 * plant mismatch: paper_moving with the plant's mass, COM height and body inertia all +20 % (the
   worst corner of the +-20 % box measured, ``config/params/plant_mismatch_box_corner.yaml``);
+* a squeeze from the standard campaign (``safety_squeeze.yaml``, its plant off the model);
 * blocked goal: the robot stops within 0.3 m of the blocking disc's boundary, its speed is below
   0.05 m/s from 3 s after it got there to the end, and it does not orbit the disc.
 
@@ -33,6 +34,7 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow]
 SCENARIOS = REPO / "config" / "scenarios"
 MISMATCH = REPO / "config" / "params" / "plant_mismatch_10.yaml"
 MISMATCH_BOX_CORNER = REPO / "config" / "params" / "plant_mismatch_box_corner.yaml"
+SQUEEZE_PLANT = REPO / "config" / "params" / "plant_squeeze.yaml"
 SPEED_LIMIT = 1.0          # m/s, NmpcConfig.speed_limit's default (no tolerance: docs/SAFETY.md)
 TILT_LIMIT_DEG = 20.0
 
@@ -86,6 +88,15 @@ def test_tilted_start_recovers_without_lunging(tmp_path):
     scenario, t, q, qd = _run(tmp_path, "safety_tilted_start")
     assert np.degrees(np.hypot(q[0, 2], q[0, 3])) > 7.9      # starts 8 deg off upright
     _assert_safe(scenario, t, q, qd, scenario.duration)
+
+
+def test_squeeze_between_two_movers_and_a_static_stays_clear(tmp_path):
+    # a campaign run (mix 6) that collided while the constraints held 0.1 s ahead only: the
+    # executed 20 ms went unconstrained (docs/SAFETY.md, "The first interval")
+    scenario, t, q, qd = _run(tmp_path, "safety_squeeze", "--params", str(SQUEEZE_PLANT))
+    _assert_safe(scenario, t, q, qd, scenario.duration)
+    goal = np.asarray(scenario.reference.waypoints[-1])
+    assert np.hypot(*(q[-1, 0:2] - goal)) <= 0.15        # and it gets through
 
 
 def test_paper_moving_under_10_percent_plant_mismatch_stays_clear(tmp_path):

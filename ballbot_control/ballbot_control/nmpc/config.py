@@ -44,14 +44,15 @@ class NmpcConfig:
     tilt_limit_deg: float = 15.0
     #: m/s; the ball speed over the horizon stays within it (soft rows, see solvers.soft_rows)
     speed_limit: float = 1.0
-    #: m/s; the plan's speed rows sit this far inside speed_limit: the closed loop's ripple
-    #: through the ESO (under model mismatch and the paper's D(t)) rides above the plan
-    speed_margin: float = 0.1
+    #: m/s; the plan's speed rows sit this far inside speed_limit (half of it at the short first
+    #: node): the closed loop's ripple through the ESO (under model mismatch and the paper's
+    #: D(t)) rides above the plan
+    speed_margin: float = 0.2
     use_cbf: bool = True
     use_disturbance_compensation: bool = True
     cbf_lambda: float = 10.0
     robot_radius: float = 0.0
-    safety_margin: float = 0.02
+    safety_margin: float = 0.04
     max_obstacles: int = 4
     reach_speed: float = 1.0
     relevance_margin: float = 0.5
@@ -174,7 +175,7 @@ describe(NmpcConfig, {
     "cbf_lambda": ParamDoc("CBF decay rate lambda (Table 1); gamma = 1 - exp(-lambda step)",
                            "1/s", "(0, inf)"),
     "robot_radius": ParamDoc("added to every obstacle radius", "m", "[0, inf)"),
-    "safety_margin": ParamDoc("added as well (the CBF holds at the shooting nodes only)", "m",
+    "safety_margin": ParamDoc("added as well (model error; the CBF holds at the nodes only)", "m",
                               "[0, inf)"),
     "max_obstacles": ParamDoc("obstacle slots in the problem (the nearest relevant ones)", "",
                               "[0, inf)"),
@@ -189,8 +190,9 @@ describe(NmpcConfig, {
     "time_budget": ParamDoc("set by nmpc_node (realtime mode only)", "wall s", derived=True),
     "speed_limit": ParamDoc("bound on the ball speed over the horizon (soft rows, an octagon "
                             "inscribed in the circle of this radius)", "m/s", "(0, inf)"),
-    "speed_margin": ParamDoc("the plan's speed rows use speed_limit minus this (room for the "
-                             "closed loop's ripple above the plan; < speed_limit)", "m/s",
+    "speed_margin": ParamDoc("the plan's speed rows use speed_limit minus this, half of it at a "
+                             "short first node (room for the closed loop's ripple above the "
+                             "plan; < speed_limit)", "m/s",
                              "[0, inf)"),
     "speed_slack_weight_l1": ParamDoc("L1 penalty on the speed-bound slack", "s/m", "[0, inf)"),
     "speed_slack_weight_l2": ParamDoc("L2 penalty on the speed-bound slack", "s^2/m^2",

@@ -191,12 +191,14 @@ class OcpProblem:
         self.soft_ub = np.tile(soft_ub, n)
         if self.dts[0] < self.dts[-1] - 1e-12:
             # a short first interval (one control period): the ESO's ripple on the estimate
-            # moves its speed as much as the torque can, so its rows bound the speed at the limit
-            # itself, the margin for the ripple starting at node 2. (Without rows there the plan
-            # whipped the ball by 0.9 m/s within the 20 ms, measured: the wheels accelerate the
-            # ball directly while the body tilts back.)
+            # moves its speed about as much as 20 ms of torque can, so its rows keep only half
+            # of speed_margin (with the whole margin, or the limit itself, QPs failed in squeezes
+            # and runs fell, 10 of 37 hard campaign runs with the whole margin; measured). Without
+            # rows there the plan whipped the ball by 0.9 m/s within the 20 ms: the wheels
+            # accelerate the ball directly while the body tilts back.
             speed = slice(4, self.n_soft)
-            scale = cfg.speed_limit / (cfg.speed_limit - cfg.speed_margin)
+            scale = ((cfg.speed_limit - 0.5 * cfg.speed_margin)
+                     / (cfg.speed_limit - cfg.speed_margin))
             self.soft_lb[speed] = soft_lb[4:] * scale
             self.soft_ub[speed] = soft_ub[4:] * scale
         self.lbg = np.concatenate([np.zeros(n_eq), np.zeros(n_slots * n), self.soft_lb])

@@ -1,0 +1,8 @@
+# The plant of safety_squeeze.yaml (the campaign's draw for mix scenario 6): the simulator's
+# model off the one the ESO and the NMPC use by the factors m_a 1.046, l 0.884, J_a 1.066.
+sim_node:
+  ros__parameters:
+    model:
+      m_a: 4.86595995
+      l: 0.4420095
+      J_a: [0.2132746, 0.2132746, 0.05331865]
