@@ -13,20 +13,24 @@ fallbacks in :mod:`ballbot_control.nmpc.fallback`, the CBF and relevance filter 
 Design choices (see the README for the measurements behind them)
 -----------------------------------------------------------------
 * Horizon ``T = horizon`` (default 1.0 s; Table 1 has 0.5 s, docs/SAFETY.md says why) split
-  into ``N = T / step`` shooting intervals (default 10 x 0.1 s; the warm start is shifted by
-  interpolation, since the control period is 20 ms). Options: :mod:`ballbot_control.nmpc.config`.
+  into ``N = T / step`` shooting intervals, the first one control period with
+  ``short_first_interval`` (default: 20 ms, then 9 x 0.109 s), so that the constraints hold at
+  the state the command reaches before the next solve; the warm start is the previous plan
+  interpolated on the new nodes. Options: :mod:`ballbot_control.nmpc.config`.
 * Cost: Table 1's ``Q = I_5`` on the coordinate error, velocity weights (``weights_qdot``, 0.1
   on the ball and yaw rates, 1.0 on the tilt rates: the damping that keeps a plant 20 % off the
   model upright, docs/SAFETY.md) that damp the tracking, input weight ``R = 0.1 I_3`` (Table 1 gives none), all scaled by
-  ``dt`` (a Riemann sum of the paper's integral), plus the terminal cost ``e_N' P e_N`` with
-  ``P`` the DARE solution of the RK4 linearization about upright with the same stage weights.
-  Without constraints and near upright the NMPC then reproduces the infinite-horizon LQR.
-* CBF decay: ``gamma = 1 - exp(-lambda dt)`` from Table 1's ``lambda = 10``. The CBF holds
+  each interval's ``dt`` (a Riemann sum of the paper's integral), plus the terminal cost
+  ``e_N' P e_N`` with ``P`` the DARE solution of the RK4 linearization about upright with the
+  same stage weights. Without constraints, near upright and with equal intervals the NMPC then
+  reproduces the infinite-horizon LQR.
+* CBF decay: ``gamma_k = 1 - exp(-lambda dt_k)`` from Table 1's ``lambda = 10``. The CBF holds
   at the shooting nodes of the nominal model; between nodes and under model error the plant can
-  dip slightly inside (measured: up to 2.3 mm on paper_moving), so every safety radius is
-  inflated by ``safety_margin`` (default 0.02 m). ``min_h`` is reported with that radius.
+  dip inside, so every safety radius is inflated by ``safety_margin`` (default 0.04 m,
+  docs/SAFETY.md). ``min_h`` is reported with that radius.
 * Failure handling: a failed QP/NLP, a non-finite answer or a solve longer than
-  ``time_budget`` [wall s] uses the shifted previous solution, then a balance-and-brake LQR;
+  ``time_budget`` [wall s] or a diverged plan (:data:`PLAN_TILT_SANITY`) uses the shifted
+  previous solution for up to 0.2 s, then a balance-and-brake LQR;
   each use is counted in :attr:`NmpcResult.fallback_count`. ``time_budget = None`` disables the
   lateness test (lockstep runs, which must not depend on wall-clock timing).
 """
