@@ -28,8 +28,9 @@ class NmpcConfig:
     #: the first shooting interval is one control period (the other N - 1 share the rest of the
     #: horizon), so the CBF, speed and tilt rows hold at the state the command in force reaches
     #: before the next solve; with N equal intervals they hold 0.1 s ahead only, and in between
-    #: the executed 20 ms can dip into a barrier or lunge past the speed bound (docs/SAFETY.md)
-    short_first_interval: bool = True
+    #: the executed 20 ms can dip into a barrier or lunge past the speed bound. Off by default:
+    #: an obstacle swept through the robot tips it over with it (docs/SAFETY.md)
+    short_first_interval: bool = False
     solver: str = "sqp_rti"
     qp_solver: str = "hpipm"
     sqp_iterations: int = 1
@@ -47,12 +48,12 @@ class NmpcConfig:
     #: m/s; the plan's speed rows sit this far inside speed_limit (half of it at the short first
     #: node): the closed loop's ripple through the ESO (under model mismatch and the paper's
     #: D(t)) rides above the plan
-    speed_margin: float = 0.2
+    speed_margin: float = 0.1
     use_cbf: bool = True
     use_disturbance_compensation: bool = True
     cbf_lambda: float = 10.0
     robot_radius: float = 0.0
-    safety_margin: float = 0.04
+    safety_margin: float = 0.02
     max_obstacles: int = 4
     reach_speed: float = 1.0
     relevance_margin: float = 0.5

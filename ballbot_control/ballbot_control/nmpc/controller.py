@@ -13,9 +13,9 @@ fallbacks in :mod:`ballbot_control.nmpc.fallback`, the CBF and relevance filter 
 Design choices (see the README for the measurements behind them)
 -----------------------------------------------------------------
 * Horizon ``T = horizon`` (default 1.0 s; Table 1 has 0.5 s, docs/SAFETY.md says why) split
-  into ``N = T / step`` shooting intervals, the first one control period with
-  ``short_first_interval`` (default: 20 ms, then 9 x 0.109 s), so that the constraints hold at
-  the state the command reaches before the next solve; the warm start is the previous plan
+  into ``N = T / step`` shooting intervals (default 10 x 0.1 s; with ``short_first_interval``
+  the first is one control period, 20 ms, then 9 x 0.109 s, so that the constraints hold at
+  the state the command reaches before the next solve); the warm start is the previous plan
   interpolated on the new nodes. Options: :mod:`ballbot_control.nmpc.config`.
 * Cost: Table 1's ``Q = I_5`` on the coordinate error, velocity weights (``weights_qdot``, 0.1
   on the ball and yaw rates, 1.0 on the tilt rates: the damping that keeps a plant 20 % off the
@@ -26,7 +26,7 @@ Design choices (see the README for the measurements behind them)
   reproduces the infinite-horizon LQR.
 * CBF decay: ``gamma_k = 1 - exp(-lambda dt_k)`` from Table 1's ``lambda = 10``. The CBF holds
   at the shooting nodes of the nominal model; between nodes and under model error the plant can
-  dip inside, so every safety radius is inflated by ``safety_margin`` (default 0.04 m,
+  dip inside, so every safety radius is inflated by ``safety_margin`` (default 0.02 m,
   docs/SAFETY.md). ``min_h`` is reported with that radius.
 * Failure handling: a failed QP/NLP, a non-finite answer or a solve longer than
   ``time_budget`` [wall s] or a diverged plan (:data:`PLAN_TILT_SANITY`) uses the shifted
@@ -289,11 +289,10 @@ class Nmpc:
             ok, status = False, "plan diverged (tilt, speed or CBF slack out of range)"
         self.steps += 1
         if ok:
-            self._w, self._w_t_ns = w, t_ns   # warm start even when late
-        else:
-            # a one-iteration step from a diverged guess linearizes far from the truth (gaps of
-            # 1e7 made every following QP infeasible, measured); the next solve starts cold
-            self._w = None
+            # warm start even when late; a diverged plan never becomes the warm start (a
+            # one-iteration step from it linearized far from the truth: gaps of 1e7 made every
+            # following QP infeasible, measured), a failed solve keeps the old one
+            self._w, self._w_t_ns = w, t_ns
         if ok and not late:
             inputs = pr.inputs(w)
             self.fallback.accept(inputs, t_ns)
