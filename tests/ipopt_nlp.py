@@ -25,12 +25,9 @@ import tempfile
 from pathlib import Path
 
 import casadi
-import numpy as np
 
-from ballbot_control.nmpc import cbf
 from ballbot_control.nmpc.solvers import IpoptSolver
 from ballbot_msgs_py import codegen_cache
-from ballbot_sim.dynamics import N_Q, N_U, N_X
 
 #: compiler flags (part of the cache key)
 FLAGS = ("-O1",)

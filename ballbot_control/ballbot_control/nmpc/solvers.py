@@ -116,8 +116,6 @@ class OcpProblem:
         self.node_times = np.asarray(cfg.node_times, dtype=float)
         self.model = model
         self.cbf_lambda = float(cfg.cbf_lambda)
-        #: CBF decay per interval, gamma_k = 1 - exp(-lambda dt_k) (N,)
-        self.gammas = np.array([cbf.gamma_from_lambda(cfg.cbf_lambda, dt) for dt in self.dts])
         # d_hat's weight per stage (N,): 1 held, or decaying with disturbance_decay [s] (a
         # mismatch's residual depends on state and input; held for a whole horizon it is wrong)
         tau = cfg.disturbance_decay
