@@ -98,7 +98,12 @@ def test_sigkill_of_each_node_is_named_and_the_run_stops(tmp_path, victim):
 
 def _start_graph(tmp_path, probe_node: Probe, scenario: Path, duration: float, mode: str = "lockstep",
                  nmpc_args=(), eso_args=(), sim_args=(), with_obstacles=True,
-                 plan: bool = True) -> dict:
+                 plan: bool = True, relay: NodeProcess | None = None) -> dict:
+    """Start nmpc, obstacles, ESO and sim nodes (the sim last). ``relay``: a
+    :mod:`tests.delay_relay` between the sim and the ESO, which the sim's peer wait cannot see
+    through; the sim starts only once the ESO has matched the relay's output, else the run starts without
+    an observer (its first estimate came 0.3 s late, measured) and the fault injected is not
+    the one named."""
     from ballbot_msgs_py import conversions as cv
     from ballbot_msgs_py.orchestrator.run_monitor import plan_samples
     from ballbot_msgs_py.scenario import load_scenario
@@ -121,11 +126,13 @@ def _start_graph(tmp_path, probe_node: Probe, scenario: Path, duration: float, m
         _wait_for(lambda: probe_node.plan_pub.get_subscription_count() > 0, 60)
         probe_node.plan_pub.publish(cv.path_msg([int(round(t * NS)) for t in times], pts))
     init = json.dumps([float(v) for v in sc.robot_specs[0].initial_state])
+    procs["eso"] = NodeProcess("ballbot_control.eso_node", ROS + [
+        "-p", f"mode:={mode}", *eso_args], tmp_path)
+    if relay is not None:
+        _wait_for(lambda: "delay_relay: matched" in relay.stdout_text(), 60)
     procs["sim"] = NodeProcess("ballbot_sim.sim_node", ROS + [
         "-p", f"duration:={duration}", "-p", f"mode:={mode}", "-p", f"initial_state:={init}",
         *sim_args], tmp_path)
-    procs["eso"] = NodeProcess("ballbot_control.eso_node", ROS + [
-        "-p", f"mode:={mode}", *eso_args], tmp_path)
     return procs
 
 
@@ -264,7 +271,8 @@ def test_latency_on_the_measurement_path_realtime(probe, node_processes, tmp_pat
                         tmp_path, name="delay_relay")
     node_processes.append(relay)
     procs = _start_graph(tmp_path, p, PAPER_STATIC, 8.0, mode="realtime",
-                         eso_args=["-r", "ballbot/measurement:=ballbot/measurement_delayed"])
+                         eso_args=["-r", "ballbot/measurement:=ballbot/measurement_delayed"],
+                         relay=relay)
     node_processes += list(procs.values())
     _wait_end(procs)
     code = procs["sim"].popen.returncode
