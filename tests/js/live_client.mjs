@@ -36,6 +36,7 @@ function connect() {
   const subscriptions = new Map();
   let opened = false;
   client.on("open", () => { opened = true; });
+  const advertised = new Map();
   client.on("advertise", (channels) => {
     for (const channel of channels) {
       if (!wanted.includes(channel.topic)) continue;
@@ -44,8 +45,22 @@ function connect() {
         process.exit(1);
       }
       const reader = new MessageReader(parse(channel.schema, { ros2: true }));
+      advertised.set(channel.id, { channel, reader });
       subscriptions.set(client.subscribe(channel.id), { channel, reader });
     }
+  });
+  client.on("unadvertise", (ids) => { for (const id of ids) advertised.delete(id); });
+  // foxglove-sdk can advertise a channel to a client a moment before it accepts subscriptions
+  // to it ("Unknown channel ID: N" for a channel it has just advertised; 3 of 12 runs lost a
+  // whole topic so, measured): subscribe again while the channel is still advertised
+  client.on("status", ({ message }) => {
+    const match = /Unknown channel ID: (\d+)/.exec(message ?? "");
+    if (!match) return;
+    const id = Number(match[1]);
+    setTimeout(() => {
+      const entry = advertised.get(id);
+      if (entry) subscriptions.set(client.subscribe(id), entry);
+    }, 20);
   });
   client.on("message", ({ subscriptionId, data }) => {
     const entry = subscriptions.get(subscriptionId);

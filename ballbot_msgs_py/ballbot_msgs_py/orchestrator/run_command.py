@@ -152,11 +152,16 @@ RECORDER_NICE = 10
 
 #: niceness of the Foxglove bridge: a viewer must never take CPU from the control loop
 BRIDGE_NICE = 10
+#: the bridge's graph poll in a run [s]: the sim's topics appear only as sim time starts, and a
+#: lockstep run of a few seconds is half over before a 1 s poll has advertised them (measured:
+#: a viewer connected from the start got ground truth only from t = 2.1 s of 4)
+BRIDGE_POLL_S = 0.2
 
 
 def bridge_argv(port: int) -> list[str]:
     """The Foxglove bridge on ``port`` (loopback only; ``foxglove_bridge --host`` is wider)."""
-    return [sys.executable, "-m", "ballbot_msgs_py.bridge.foxglove_bridge", "--port", str(port)]
+    return [sys.executable, "-m", "ballbot_msgs_py.bridge.foxglove_bridge", "--port", str(port),
+            "--poll-interval", str(BRIDGE_POLL_S)]
 
 
 def recorder_argv(bag_dir: str) -> list[str]:
