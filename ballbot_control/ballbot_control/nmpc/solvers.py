@@ -297,8 +297,9 @@ class IpoptSolver:
         self._jit_dir = None
         if jit:
             # CasADi writes its generated C and objects into jit_options.directory (default: the
-            # working directory): keep them in a temporary one. -O0: the exact Hessian's
-            # generated code took over 15 minutes to build at -O1 here.
+            # working directory): keep them in a temporary one. -O0 keeps this per-process
+            # build short; the bench compiles the same NLP once at -O1 and caches it
+            # (tests/ipopt_nlp.py).
             self._jit_dir = tempfile.TemporaryDirectory(prefix="ballbot_ipopt_jit_")
             opts.update({"jit": True, "compiler": "shell",
                          "jit_name": "nmpc_ipopt",
