@@ -144,12 +144,17 @@ def run_all(tasks: Sequence[RunTask], collector: Collector, jobs: int,
         return True
     token = tasks[0].token
     old = signal.signal(signal.SIGTERM, _raise_interrupt)
+    # a campaign started in the background of a script inherits SIGINT ignored (POSIX shells
+    # do that to `cmd &`), and Python then installs no KeyboardInterrupt for it: a supervisor's
+    # `kill -INT` would be lost, and the campaign ran to its end (measured)
+    old_int = signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         if scheduler:
             return _run_dask(tasks, collector, scheduler, token, say)
         return _run_local(tasks, collector, jobs, token)
     finally:
         signal.signal(signal.SIGTERM, old)
+        signal.signal(signal.SIGINT, old_int)
 
 
 def _run_local(tasks, collector, jobs, token) -> bool:
