@@ -124,7 +124,7 @@ def test_live_client_receives_the_bag_s_messages_during_the_run(live_run):
         recorded[topic].setdefault(head.stamp.sec * 1_000_000_000 + head.stamp.nanosec, msg)
     # best effort to the viewer: it may lose samples under load, never alter them. Niced below
     # a lockstep run that keeps both cores busy (2.2 s of wall for 4 s), the bridge may also
-    # discover the sim's topics late (ground truth from t = 2.1-3.9 s in 3 of 14 runs,
+    # discover the sim's topics late (ground truth from t = 2.1-3.9 s in 3 of 18 runs,
     # measured), so the share is counted from the viewer's first message of each topic on
     for topic in WATCHED:
         assert live[topic], (topic, "nothing reached the viewer")

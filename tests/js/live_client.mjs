@@ -51,7 +51,7 @@ function connect() {
   });
   client.on("unadvertise", (ids) => { for (const id of ids) advertised.delete(id); });
   // foxglove-sdk can advertise a channel to a client a moment before it accepts subscriptions
-  // to it ("Unknown channel ID: N" for a channel it has just advertised; 3 of 12 runs lost a
+  // to it ("Unknown channel ID: N" for a channel it has just advertised; 3 of 17 runs lost a
   // whole topic so, measured): subscribe again while the channel is still advertised
   client.on("status", ({ message }) => {
     const match = /Unknown channel ID: (\d+)/.exec(message ?? "");
