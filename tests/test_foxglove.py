@@ -129,7 +129,8 @@ def test_live_client_receives_the_bag_s_messages_during_the_run(live_run):
     for topic in WATCHED:
         assert live[topic], (topic, "nothing reached the viewer")
         assert set(live[topic]) <= set(recorded[topic]), topic
-        since_first = [s for s in recorded[topic] if s >= min(live[topic])]
+        first = min(live[topic])
+        since_first = [s for s in recorded[topic] if s >= first]
         assert len(live[topic]) >= 0.5 * len(since_first), (topic, len(live[topic]),
                                                               len(since_first))
     odom = live["/ballbot/ground_truth/odom"]
