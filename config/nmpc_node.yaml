@@ -22,7 +22,7 @@ nmpc_node:
       horizon: 1.0              # s, prediction horizon T (Table 1: 0.5 s; 1.0 s measured
                                 # needed to brake within the speed limit, docs/SAFETY.md)
       step: 0.1                 # s, shooting interval (N = horizon / step = 10)
-      short_first_interval: false # true: the first interval is one control period (constraints hold where
+      short_first_interval: true  # the first interval is one control period (constraints hold where
                                 # the command takes the robot before the next solve; docs/SAFETY.md)
       solver: sqp_rti           # sqp_rti (real-time iterations) | ipopt (the reference)
       qp_solver: hpipm          # QP of the RTI: hpipm (stage-wise, fastest measured) | piqp | osqp | qpoases | ...
@@ -36,7 +36,8 @@ nmpc_node:
       torque_limit: 5.0         # N m per wheel (below the sim's 10 N m saturation)
       tilt_limit_deg: 15.0      # |phi_x|, |phi_y| over the horizon
       speed_limit: 1.0          # m/s, ball speed over the horizon (soft rows; inscribed octagon)
-      speed_margin: 0.1         # m/s; the plan keeps speed_limit - this, half at the first node (the closed loop's ripple, docs/SAFETY.md)
+      speed_margin: 0.2         # m/s; the plan keeps speed_limit - this, half at the first node (the closed loop's ripple, docs/SAFETY.md)
+      body_rate_limit: 5.0      # rad/s, |tilt rates| and |yaw rate| over the horizon (soft rows; 0: none; docs/SAFETY.md)
       use_reference_governor: true  # a goal inside an obstacle becomes a stop point before it
       stop_distance: 0.1        # m outside the obstacle's safety radius (the governor's stop point)
       disturbance_decay: 0.05   # s; d_hat's weight exp(-t / this) over the horizon (0: held; docs/SAFETY.md)
@@ -45,7 +46,7 @@ nmpc_node:
       use_disturbance_compensation: true   # ablation: false ignores the ESO's d_hat
       cbf_lambda: 10.0          # 1/s, Table 1; gamma = 1 - exp(-lambda step)
       robot_radius: 0.0         # m, added to every obstacle radius
-      safety_margin: 0.02       # m, added as well (model error and the CBF holding at the nodes only; docs/SAFETY.md)
+      safety_margin: 0.04       # m, added as well (model error and the CBF holding at the nodes only; docs/SAFETY.md)
       max_obstacles: 4          # obstacle slots in the problem (relevance filter keeps nearest)
       reach_speed: 1.0          # m/s the robot may add within the horizon (relevance test)
       relevance_margin: 0.5     # m

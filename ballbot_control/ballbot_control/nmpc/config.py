@@ -28,9 +28,8 @@ class NmpcConfig:
     #: the first shooting interval is one control period (the other N - 1 share the rest of the
     #: horizon), so the CBF, speed and tilt rows hold at the state the command in force reaches
     #: before the next solve; with N equal intervals they hold 0.1 s ahead only, and in between
-    #: the executed 20 ms can dip into a barrier or lunge past the speed bound. Off by default:
-    #: an obstacle swept through the robot tips it over with it (docs/SAFETY.md)
-    short_first_interval: bool = False
+    #: the executed 20 ms can dip into a barrier or lunge past the speed bound (docs/SAFETY.md)
+    short_first_interval: bool = True
     solver: str = "sqp_rti"
     qp_solver: str = "hpipm"
     sqp_iterations: int = 1
@@ -48,12 +47,16 @@ class NmpcConfig:
     #: m/s; the plan's speed rows sit this far inside speed_limit (half of it at the short first
     #: node): the closed loop's ripple through the ESO (under model mismatch and the paper's
     #: D(t)) rides above the plan
-    speed_margin: float = 0.1
+    speed_margin: float = 0.2
+    #: rad/s; |phi_x_dot|, |phi_y_dot|, |psi_dot| over the horizon (soft rows; 0: no rows). A
+    #: one-iteration plan linearized along a diverging guess otherwise spins the body (a yaw
+    #: rate of 203 rad/s measured) and the next QP fails (docs/SAFETY.md)
+    body_rate_limit: float = 5.0
     use_cbf: bool = True
     use_disturbance_compensation: bool = True
     cbf_lambda: float = 10.0
     robot_radius: float = 0.0
-    safety_margin: float = 0.02
+    safety_margin: float = 0.04
     max_obstacles: int = 4
     reach_speed: float = 1.0
     relevance_margin: float = 0.5
@@ -103,6 +106,8 @@ class NmpcConfig:
                 f"must be > 0 m/s, got {self.speed_limit}")
         require(0.0 <= self.speed_margin < self.speed_limit, "speed_margin",
                 f"must be in [0, speed_limit = {self.speed_limit}) m/s, got {self.speed_margin}")
+        require(self.body_rate_limit >= 0.0, "body_rate_limit",
+                f"must be >= 0 rad/s, got {self.body_rate_limit}")
         require(self.cbf_lambda > 0.0, "cbf_lambda", f"must be > 0, got {self.cbf_lambda}")
         require(self.robot_radius >= 0.0, "robot_radius", f"must be >= 0, got {self.robot_radius}")
         require(self.safety_margin >= 0.0, "safety_margin",
@@ -195,6 +200,9 @@ describe(NmpcConfig, {
                              "short first node (room for the closed loop's ripple above the "
                              "plan; < speed_limit)", "m/s",
                              "[0, inf)"),
+    "body_rate_limit": ParamDoc("bound on the tilt and yaw rates over the horizon (soft rows, "
+                                "weighted as the tilt slack); 0 leaves the rates free", "rad/s",
+                                "[0, inf)"),
     "speed_slack_weight_l1": ParamDoc("L1 penalty on the speed-bound slack", "s/m", "[0, inf)"),
     "speed_slack_weight_l2": ParamDoc("L2 penalty on the speed-bound slack", "s^2/m^2",
                                       "(0, inf)"),

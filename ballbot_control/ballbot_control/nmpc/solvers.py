@@ -74,7 +74,8 @@ def soft_rows(cfg) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     lb, ub : (R,) arrays
     """
     tilt = np.radians(cfg.tilt_limit_deg)
-    n_slack = 2
+    rate = cfg.body_rate_limit
+    n_slack = 3 if rate > 0.0 else 2
     rows, slack_rows, lbs, ubs = [], [], [], []
 
     def pair(coef, bound, slack):
@@ -92,6 +93,9 @@ def soft_rows(cfg) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         coef = np.zeros(N_X)
         coef[5], coef[6] = dx, dy
         pair(coef, v_face, 1)
+    if rate > 0.0:
+        for index in (7, 8, 9):                     # phi_x_dot, phi_y_dot, psi_dot
+            pair(np.eye(N_X)[index], rate, 2)
     return np.array(rows), np.array(slack_rows), np.array(lbs), np.array(ubs)
 
 
@@ -194,11 +198,11 @@ class OcpProblem:
             # and runs fell, 10 of 37 hard campaign runs with the whole margin; measured). Without
             # rows there the plan whipped the ball by 0.9 m/s within the 20 ms: the wheels
             # accelerate the ball directly while the body tilts back.
-            speed = slice(4, self.n_soft)
+            speed = slice(4, 4 + 2 * len(SPEED_DIRECTIONS))
             scale = ((cfg.speed_limit - 0.5 * cfg.speed_margin)
                      / (cfg.speed_limit - cfg.speed_margin))
-            self.soft_lb[speed] = soft_lb[4:] * scale
-            self.soft_ub[speed] = soft_ub[4:] * scale
+            self.soft_lb[speed] = soft_lb[speed] * scale
+            self.soft_ub[speed] = soft_ub[speed] * scale
         self.lbg = np.concatenate([np.zeros(n_eq), np.zeros(n_slots * n), self.soft_lb])
         self.ubg = np.concatenate([np.zeros(n_eq), np.full(n_slots * n, np.inf), self.soft_ub])
 
@@ -218,6 +222,9 @@ class OcpProblem:
         cost += cfg.tilt_slack_weight_l2 * casadi.sumsqr(ST[0, :])
         cost += cfg.speed_slack_weight_l1 * casadi.sum2(ST[1, :])
         cost += cfg.speed_slack_weight_l2 * casadi.sumsqr(ST[1, :])
+        if n_ss > 2:
+            cost += cfg.tilt_slack_weight_l1 * casadi.sum2(ST[2, :])
+            cost += cfg.tilt_slack_weight_l2 * casadi.sumsqr(ST[2, :])
 
         # ---- simple bounds ---------------------------------------------------------------
         lbw = np.full(nw, -np.inf)
