@@ -49,8 +49,9 @@ def run(name: str, mass=0.0, com=0.0, inertia=0.0, disturbance: str | None = Non
 
 
 def run_scenario(sc, plant: ModelParams, config: NmpcConfig | None = None,
-                 disturbance: str | None = None) -> dict:
-    """One loaded :class:`~ballbot_msgs_py.scenario.Scenario` against ``plant``."""
+                 disturbance: str | None = None, on_step=None) -> dict:
+    """One loaded :class:`~ballbot_msgs_py.scenario.Scenario` against ``plant``; ``on_step``,
+    if given, is called with every control step's :class:`NmpcResult`."""
     x0 = np.zeros(10)
     x0[:5] = sc.initial_state
     reference = from_waypoints(sc.reference.waypoints, sc.reference.speed)
@@ -77,6 +78,8 @@ def run_scenario(sc, plant: ModelParams, config: NmpcConfig | None = None,
             res = controller.step(StateEstimate(t_ns, eso.estimate.state,
                                                 eso.disturbance_estimate()), reference, seen)
             u = np.clip(res.u, -10.0, 10.0)          # the plant's saturation (model.yaml)
+            if on_step is not None:
+                on_step(res)
         x = np.asarray(step(x, u, t)).ravel()
         xs.append(x.copy())
         ts.append(t + MEASUREMENT_S)
@@ -98,6 +101,42 @@ def run_scenario(sc, plant: ModelParams, config: NmpcConfig | None = None,
                 speed_last_2s=round(float(speed[T >= T[-1] - 2.0].max()), 3),
                 final_error=round(float(np.hypot(*(X[-1, :2] - goal))), 3),
                 fallbacks=controller.fallback.count)
+
+
+SWEPT_ROBOT = """name: obstacle_through_robot
+duration: 4.0
+robot_radius: 0.0
+initial_state: [0.0, 0.0, 0.0, 0.0, 0.0]
+reference:
+  waypoints: [[0.0, 0.0], [0.001, 0.0]]
+  speed: 0.001
+disturbance: none
+obstacles:
+  - {position: [-3.0, 0.0], velocity: [3.0, 0.0], radius: 0.6}
+"""
+
+
+def swept_robot_run(config: NmpcConfig) -> dict:
+    """The forced infeasibility: a 0.6 m obstacle swept at 3 m/s through the robot at rest.
+
+    Returns the ground truth's ``tilt_deg`` (max), ``fell`` (the run ended early) and
+    ``max_plan_rate``: the largest |phi_x_dot|, |phi_y_dot|, |psi_dot| [rad/s] over the nodes
+    after the first of every plan the controller sent.
+    """
+    import tempfile
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "swept.yaml"
+        path.write_text(SWEPT_ROBOT)
+        sc = load_scenario(path)
+    rates = []
+
+    def record(res):
+        if res.fallback == "none":
+            rates.append(float(np.abs(np.asarray(res.states)[1:, 7:10]).max()))
+
+    out = run_scenario(sc, ModelParams(), config, on_step=record)
+    return dict(tilt_deg=out["tilt"], fell=out["t_end"] < sc.duration - 0.01,
+                max_plan_rate=max(rates, default=0.0))
 
 
 if __name__ == "__main__":

@@ -213,3 +213,25 @@ def test_speed_margin_must_stay_below_the_limit():
     from ballbot_control.nmpc.solvers import soft_rows
     _, _, lb, ub = soft_rows(NmpcConfig(speed_limit=1.0, speed_margin=0.1))
     assert np.isclose(ub[4], 0.9 * np.cos(np.pi / 8.0)) and np.isclose(lb[5], -ub[4])
+
+
+def test_body_rate_rows_bound_the_plan_and_keep_a_swept_robot_up():
+    # An obstacle of radius 0.6 m swept at 3 m/s through the robot at rest (the forced
+    # infeasibility of test_faults_nodes), in-process with the ESO in the loop: without the
+    # body-rate rows the one-iteration plans spin the body and the robot falls (68 deg
+    # measured); with them (the default, 5 rad/s) it stays within 20 deg and every plan's body
+    # rates stay within the limit plus what the soft rows' slack admits.
+    from ballbot_control.nmpc.solvers import soft_rows
+    coef, slack_coef, lb, ub = soft_rows(NmpcConfig(body_rate_limit=5.0))
+    rate_rows = np.flatnonzero(np.isin(np.argmax(np.abs(coef), axis=1), (7, 8, 9)))
+    bounds = np.where(np.isfinite(ub[rate_rows]), ub[rate_rows], -lb[rate_rows])
+    assert rate_rows.size == 6 and np.allclose(bounds, 5.0)
+    assert slack_coef.shape[1] == 3 and np.all(slack_coef[rate_rows, 2] != 0)
+    assert soft_rows(NmpcConfig(body_rate_limit=0.0))[1].shape[1] == 2
+
+    from tests.eso_closed_loop import swept_robot_run
+    bounded = swept_robot_run(NmpcConfig())
+    assert bounded["tilt_deg"] < 20.0, bounded
+    assert bounded["max_plan_rate"] < 5.0 + 1.0, bounded
+    free = swept_robot_run(NmpcConfig(body_rate_limit=0.0))
+    assert free["tilt_deg"] > 20.0 or free["fell"], free

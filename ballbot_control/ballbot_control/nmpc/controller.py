@@ -13,10 +13,13 @@ fallbacks in :mod:`ballbot_control.nmpc.fallback`, the CBF and relevance filter 
 Design choices (see the README for the measurements behind them)
 -----------------------------------------------------------------
 * Horizon ``T = horizon`` (default 1.0 s; Table 1 has 0.5 s, docs/SAFETY.md says why) split
-  into ``N = T / step`` shooting intervals (default 10 x 0.1 s; with ``short_first_interval``
-  the first is one control period, 20 ms, then 9 x 0.109 s, so that the constraints hold at
+  into ``N = T / step`` shooting intervals (default 10; ``short_first_interval``, the default,
+  makes the first one control period, 20 ms, then 9 x 0.109 s, so that the constraints hold at
   the state the command reaches before the next solve); the warm start is the previous plan
   interpolated on the new nodes. Options: :mod:`ballbot_control.nmpc.config`.
+* Soft rows on every node after the first: tilt, ball speed, and the body rates
+  (``body_rate_limit``, 5 rad/s: without it a one-iteration plan along a diverging guess spins
+  the body and the next QP fails, docs/SAFETY.md).
 * Cost: Table 1's ``Q = I_5`` on the coordinate error, velocity weights (``weights_qdot``, 0.1
   on the ball and yaw rates, 1.0 on the tilt rates: the damping that keeps a plant 20 % off the
   model upright, docs/SAFETY.md) that damp the tracking, input weight ``R = 0.1 I_3`` (Table 1 gives none), all scaled by
@@ -26,7 +29,7 @@ Design choices (see the README for the measurements behind them)
   reproduces the infinite-horizon LQR.
 * CBF decay: ``gamma_k = 1 - exp(-lambda dt_k)`` from Table 1's ``lambda = 10``. The CBF holds
   at the shooting nodes of the nominal model; between nodes and under model error the plant can
-  dip inside, so every safety radius is inflated by ``safety_margin`` (default 0.02 m,
+  dip inside, so every safety radius is inflated by ``safety_margin`` (default 0.04 m,
   docs/SAFETY.md). ``min_h`` is reported with that radius.
 * Failure handling: a failed QP/NLP, a non-finite answer or a solve longer than
   ``time_budget`` [wall s] or a diverged plan (:data:`PLAN_TILT_SANITY`) uses the shifted

@@ -16,8 +16,9 @@ vector of fixed size ``p = [x_0 (10), d_hat (5), X_ref (10 x (N+1)), slots (5 M)
 * CBF: per stage and slot, ``h(F(x_k, u_k), t_{k+1}) - (1 - gamma) h(x_k, t_k) + s_{k,i} >= 0``
   (:mod:`ballbot_control.nmpc.cbf`), ``s >= 0``.
 * Bounds: ``|u| <= torque_limit`` (hard). Tilt: ``|phi_x|, |phi_y| <= tilt_limit + s_tilt,k``
-  and speed: the ball velocity inside an octagon inscribed in ``|v| <= speed_limit``
-  (:func:`soft_rows`), for ``x_1 .. x_N`` with one slack ``s_tilt,k >= 0`` per stage, weighted by
+  speed: the ball velocity inside an octagon inscribed in ``|v| <= speed_limit``, and body
+  rates: ``|phi_x_dot|, |phi_y_dot|, |psi_dot| <= body_rate_limit``
+  (:func:`soft_rows`), for ``x_1 .. x_N`` with one slack ``>= 0`` per kind and stage, weighted by
   ``tilt_slack_weight_l1 / _l2``: soft, so that a state at k = 0 beyond a limit (or one the
   torque bounds cannot bring back in one step) never makes the problem infeasible. Stage 0 is
   the estimate itself and carries no such row.
@@ -64,13 +65,16 @@ def soft_rows(cfg) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     radius ``speed_limit - speed_margin`` [m/s], so every speed the rows admit is within the
     limit with room for the closed loop's ripple above the plan. All rows of a
     stage use its slacks: the tilt rows ``s_k,0`` [rad], the speed rows ``s_k,1`` [m/s] (its own,
-    so that a speed excess never buys tilt), both weighted by ``tilt_slack_weight_*``.
+    so that a speed excess never buys tilt, weighted by ``speed_slack_weight_*``). With
+    ``body_rate_limit > 0`` six more rows bound ``phi_x_dot``, ``phi_y_dot`` and ``psi_dot`` to
+    +/- that [rad/s] on a third slack ``s_k,2`` [rad/s], weighted by ``tilt_slack_weight_*``.
 
     Returns
     -------
     coef : (R, 10) array
     slack_coef : (R, S) array
-        The slacks' coefficients (+1 or -1 on the row's slack), S = 2 slacks per stage.
+        The slacks' coefficients (+1 or -1 on the row's slack), S = 2 slacks per stage (3 with
+        the body-rate rows).
     lb, ub : (R,) arrays
     """
     tilt = np.radians(cfg.tilt_limit_deg)
