@@ -91,9 +91,9 @@ def test_tilted_start_recovers_without_lunging(tmp_path):
 
 
 def test_squeeze_between_two_movers_and_a_static_stays_clear(tmp_path):
-    # a campaign run (mix 6) that collides while the constraints hold 0.1 s ahead only (the
-    # default): the executed 20 ms go unconstrained. Its params file runs the controller with
-    # the short first interval (docs/SAFETY.md, "The first interval")
+    # a campaign run (mix 6) that collides while the constraints hold 0.1 s ahead only (ten
+    # equal intervals: -0.099 m): the executed 20 ms go unconstrained. The default short first
+    # interval holds them there (docs/SAFETY.md, "The first interval")
     scenario, t, q, qd = _run(tmp_path, "safety_squeeze", "--params", str(SQUEEZE_PLANT))
     _assert_safe(scenario, t, q, qd, scenario.duration)
     goal = np.asarray(scenario.reference.waypoints[-1])
