@@ -43,7 +43,10 @@ def test_orchestrator_death_leaves_no_process_and_a_finalized_bag(tmp_path, sig)
         t0 = time.monotonic()
         wait_for(lambda: not set(marked_processes(marker)) - {proc.pid}, 15.0, interval=0.01)
         children_gone = time.monotonic() - t0
-        gone = wait_for(lambda: not marked_processes(marker), 15.0, interval=0.01)
+        # by pid as well: a process still tearing down its threads may no longer show its
+        # environment (so no marker) while /proc says it is not yet a zombie (seen in CI)
+        gone = wait_for(lambda: not marked_processes(marker) and not pids_alive(children), 15.0,
+                        interval=0.01)
         latency = time.monotonic() - t0
         _, err = proc.communicate(timeout=30)
     finally:
