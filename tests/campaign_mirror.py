@@ -49,12 +49,9 @@ def _coerce(text: str):
 def run_task(task_fields: dict, sets: dict) -> dict:
     """One campaign run in the mirror; ground-truth figures plus the run id."""
     from ballbot_control.nmpc.config import NmpcConfig
-    from ballbot_msgs_py.scenario import load_scenario
+    from ballbot_msgs_py.scenario import scenario_from_mapping
     from tests.eso_closed_loop import run_scenario
-    with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "scenario.yaml"
-        path.write_text(task_fields["scenario_text"])
-        sc = load_scenario(path)
+    sc = scenario_from_mapping(yaml.safe_load(task_fields["scenario_text"]))
     overrides = _nmpc_overrides(task_fields["params_text"])
     overrides.update(sets)
     config = NmpcConfig().replace(**overrides)

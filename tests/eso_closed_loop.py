@@ -19,11 +19,12 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import yaml
 
 from ballbot_control.eso.observer import EsoConfig, ExtendedStateObserver
 from ballbot_control.nmpc.controller import Nmpc, NmpcConfig, StateEstimate
 from ballbot_msgs_py.obstacle_markers import ObstacleEstimate
-from ballbot_msgs_py.scenario import load_scenario
+from ballbot_msgs_py.scenario import load_scenario, scenario_from_mapping
 from ballbot_sim.dynamics import BallbotModel, ModelParams
 from ballbot_control.reference.trajectory import from_waypoints
 from ballbot_sim.sim_core import SimConfig, make_integrators
@@ -123,11 +124,7 @@ def swept_robot_run(config: NmpcConfig) -> dict:
     ``max_plan_rate``: the largest |phi_x_dot|, |phi_y_dot|, |psi_dot| [rad/s] over the nodes
     after the first of every plan the controller sent.
     """
-    import tempfile
-    with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "swept.yaml"
-        path.write_text(SWEPT_ROBOT)
-        sc = load_scenario(path)
+    sc = scenario_from_mapping(yaml.safe_load(SWEPT_ROBOT))
     rates = []
 
     def record(res):

@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tests.eso_closed_loop import SWEPT_ROBOT
 from tests.ros_harness import CONFIG, REPO, NodeProcess, assert_no_leftovers, pids_of
 from tests.test_faults_messages import NS, Probe, check_truth, probe  # noqa: F401 (fixture)
 
@@ -318,12 +319,7 @@ def test_obstacle_through_the_robot_gives_finite_torques_and_recovers(probe, nod
     the limit, the controller counts fallbacks or CBF slack while it overlaps, and it recovers
     (no fallback, no slack) once the obstacle has gone."""
     scenario = tmp_path / "through.yaml"
-    scenario.write_text(
-        "name: obstacle_through_robot\nduration: 4.0\nrobot_radius: 0.0\n"
-        "initial_state: [0.0, 0.0, 0.0, 0.0, 0.0]\n"
-        "reference:\n  waypoints: [[0.0, 0.0], [0.001, 0.0]]\n  speed: 0.001\n"
-        "disturbance: none\n"
-        "obstacles:\n  - {position: [-3.0, 0.0], velocity: [3.0, 0.0], radius: 0.6}\n")
+    scenario.write_text(SWEPT_ROBOT)
     p = probe("fault_infeasible", attacker=False)
     procs = _start_graph(tmp_path, p, scenario, 4.0, sim_args=["-p", "disturbance:=none"])
     node_processes += list(procs.values())

@@ -218,8 +218,8 @@ def test_speed_margin_must_stay_below_the_limit():
 def test_body_rate_rows_bound_the_plan_and_keep_a_swept_robot_up():
     # An obstacle of radius 0.6 m swept at 3 m/s through the robot at rest (the forced
     # infeasibility of test_faults_nodes), in-process with the ESO in the loop: without the
-    # body-rate rows the one-iteration plans spin the body and the robot falls (68 deg
-    # measured); with them (the default, 5 rad/s) it stays within 20 deg and every plan's body
+    # body-rate rows the one-iteration plans spin the body and the robot falls (115 deg,
+    # plans at 203 rad/s, measured); with them (the default, 5 rad/s) it stays within 20 deg and every plan's body
     # rates stay within the limit plus what the soft rows' slack admits.
     from ballbot_control.nmpc.solvers import soft_rows
     coef, slack_coef, lb, ub = soft_rows(NmpcConfig(body_rate_limit=5.0))
