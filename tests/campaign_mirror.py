@@ -53,9 +53,12 @@ def run_task(task_fields: dict, sets: dict) -> dict:
     from tests.eso_closed_loop import run_scenario
     sc = scenario_from_mapping(yaml.safe_load(task_fields["scenario_text"]))
     overrides = _nmpc_overrides(task_fields["params_text"])
-    overrides.update(sets)
+    from ballbot_control.reference.pacing import PacingConfig
+    pacing = {k.removeprefix("pacing."): v for k, v in sets.items() if k.startswith("pacing.")}
+    overrides.update({k: v for k, v in sets.items() if not k.startswith("pacing.")})
     config = NmpcConfig().replace(**overrides)
-    out = run_scenario(sc, _plant(task_fields["params_text"]), config)
+    out = run_scenario(sc, _plant(task_fields["params_text"]), config,
+                       pacing=PacingConfig(**pacing))
     out["run_id"] = task_fields["run_id"]
     out["class"] = task_fields["class_name"]
     out["blocked"] = task_fields["blocked"]
@@ -69,7 +72,8 @@ def main(argv=None) -> int:
     parser.add_argument("--variant", default="use_cbf=true",
                         help="run only the variant of this name (default use_cbf=true)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                        help="an NmpcConfig field for every run, e.g. safety_margin=0.04")
+                        help="an NmpcConfig field for every run, e.g. safety_margin=0.04, or a "
+                             "PacingConfig field as pacing.FIELD, e.g. pacing.stop_lag=0")
     parser.add_argument("--only", action="append", default=[], metavar="PREFIX",
                         help="run ids starting with this (e.g. crossing_004)")
     parser.add_argument("--jobs", type=int, default=2)

@@ -26,7 +26,8 @@ from ballbot_control.nmpc.controller import Nmpc, NmpcConfig, StateEstimate
 from ballbot_msgs_py.obstacle_markers import ObstacleEstimate
 from ballbot_msgs_py.scenario import load_scenario, scenario_from_mapping
 from ballbot_sim.dynamics import BallbotModel, ModelParams
-from ballbot_control.reference.trajectory import from_waypoints
+from ballbot_control.reference.pacing import PacingConfig, ReferencePacer
+from ballbot_control.reference.trajectory import delayed, from_waypoints
 from ballbot_sim.sim_core import SimConfig, make_integrators
 
 SCENARIOS = Path(__file__).resolve().parent.parent / "config" / "scenarios"
@@ -50,12 +51,15 @@ def run(name: str, mass=0.0, com=0.0, inertia=0.0, disturbance: str | None = Non
 
 
 def run_scenario(sc, plant: ModelParams, config: NmpcConfig | None = None,
-                 disturbance: str | None = None, on_step=None) -> dict:
+                 disturbance: str | None = None, on_step=None,
+                 pacing: PacingConfig = PacingConfig()) -> dict:
     """One loaded :class:`~ballbot_msgs_py.scenario.Scenario` against ``plant``; ``on_step``,
-    if given, is called with every control step's :class:`NmpcResult`."""
+    if given, is called with every control step's :class:`NmpcResult`. The reference is paced
+    by ``pacing`` on the estimate, as the node's reference manager paces a timed path."""
     x0 = np.zeros(10)
     x0[:5] = sc.initial_state
-    reference = from_waypoints(sc.reference.waypoints, sc.reference.speed)
+    path = from_waypoints(sc.reference.waypoints, sc.reference.speed)
+    pacer = ReferencePacer(pacing)
     obstacles = [(o.position, o.velocity, o.radius) for o in sc.obstacles]
     duration = sc.duration
     model = BallbotModel()
@@ -76,8 +80,10 @@ def run_scenario(sc, plant: ModelParams, config: NmpcConfig | None = None,
             t_ns = i * 5_000_000
             seen = [ObstacleEstimate(j, pos[j] + vel[j] * t, vel[j], rad[j], t_ns)
                     for j in range(pos.shape[0])]
-            res = controller.step(StateEstimate(t_ns, eso.estimate.state,
-                                                eso.disturbance_estimate()), reference, seen)
+            x_hat = eso.estimate.state
+            path = delayed(path, pacer.advance(path, t, x_hat[:2]))
+            res = controller.step(StateEstimate(t_ns, x_hat, eso.disturbance_estimate()),
+                                  path, seen)
             u = np.clip(res.u, -10.0, 10.0)          # the plant's saturation (model.yaml)
             if on_step is not None:
                 on_step(res)

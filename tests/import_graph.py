@@ -37,7 +37,8 @@ CORE_PREFIXES = (
     "ballbot_sim.dynamics", "ballbot_sim.sim_core",
     "ballbot_control.eso", "ballbot_control.nmpc",
     "ballbot_control.reference.trajectory", "ballbot_control.reference.sources",
-    "ballbot_control.reference.governor", "ballbot_sim.lockstep",
+    "ballbot_control.reference.governor", "ballbot_control.reference.pacing",
+    "ballbot_sim.lockstep",
     "ballbot_obstacles.prediction", "ballbot_obstacles.world",
     "ballbot_sim.errors", "ballbot_control.errors",
 )

@@ -310,11 +310,12 @@ class NmpcNode(Node):
                                        self.safe_stop.config.extrapolation_ns)
         hold = self.safe_stop.update(self._stop_causes(estimate), estimate.stamp_ns,
                                      estimate.x, obstacles)
+        if self.safe_stop.pause_ns and hold is None:
+            self.reference.postpone(estimate.stamp_ns, self.safe_stop.pause_ns)
+        # a held robot does not pace the path (the pause above already shifts it)
+        reference = self.reference.pace(estimate.stamp_ns, estimate.x, follow=hold is None)
         if hold is not None:
             reference = hold
-        elif self.safe_stop.pause_ns:
-            self.reference.postpone(estimate.stamp_ns, self.safe_stop.pause_ns)
-            reference = self.reference.current(estimate.stamp_ns, estimate.x[:5])
         freshness = Freshness(False)
         if self.config.mode == "realtime":
             freshness = self.age.judge(estimate.stamp_ns, self.get_clock().now().nanoseconds,

@@ -34,6 +34,7 @@ import numpy as np
 from geometry_msgs.msg import PoseStamped, Twist, TwistStamped
 from nav_msgs.msg import Path
 
+from ballbot_control.reference.pacing import PacingConfig
 from ballbot_control.reference.sources import ReferenceManager, ReferenceSourcesConfig
 from ballbot_msgs_py import topics
 from ballbot_msgs_py.config import require
@@ -48,7 +49,8 @@ TWIST_STAMPED = "ballbot/cmd_vel_stamped"
 class ReferenceInputsConfig:
     """Reference-input parameters (``reference.*`` of nmpc_node). Units: m/s, s, m/s^2, rad/s.
 
-    The first five are those of :class:`~ballbot_control.reference.sources.ReferenceSourcesConfig`;
+    The first five are those of :class:`~ballbot_control.reference.sources.ReferenceSourcesConfig`,
+    the ``pacing_*`` three those of its :class:`~ballbot_control.reference.pacing.PacingConfig`;
     the topics may be relative (to the node's namespace) or absolute, and ``""`` disables one.
     ``warning_period`` is the minimum wall time between two warnings about one input kind [s].
     """
@@ -58,6 +60,9 @@ class ReferenceInputsConfig:
     stop_deceleration: float = 0.5
     max_cmd_speed: float = 0.6
     max_cmd_yaw_rate: float = 1.0
+    pacing_free_lag: float = PacingConfig.free_lag
+    pacing_stop_lag: float = PacingConfig.stop_lag
+    pacing_min_rate: float = PacingConfig.min_rate
     plan_topic: str = topics.PLAN
     goal_topic: str = topics.GOAL_POSE
     cmd_vel_topic: str = topics.CMD_VEL
@@ -73,7 +78,9 @@ class ReferenceInputsConfig:
         """The pure core's config."""
         return ReferenceSourcesConfig(self.nominal_speed, self.cmd_vel_timeout,
                                       self.stop_deceleration, self.max_cmd_speed,
-                                      self.max_cmd_yaw_rate)
+                                      self.max_cmd_yaw_rate,
+                                      PacingConfig(self.pacing_free_lag, self.pacing_stop_lag,
+                                                   self.pacing_min_rate))
 
 
 describe(ReferenceInputsConfig, {
@@ -86,6 +93,11 @@ describe(ReferenceInputsConfig, {
                               "(0, inf)"),
     "max_cmd_yaw_rate": ParamDoc("velocity commands are clipped to this yaw rate", "rad/s",
                                  "[0, inf)"),
+    "pacing_free_lag": ParamDoc("a path or goal keeps its timing while the robot lags it by "
+                                "up to this, along its direction", "m", "[0, inf)"),
+    "pacing_stop_lag": ParamDoc("at this lag its clock runs at pacing_min_rate; 0 turns "
+                                "pacing off", "m", "[0, inf)"),
+    "pacing_min_rate": ParamDoc("slowest clock rate of a paced path", "", "(0, 1]"),
     "plan_topic": ParamDoc("nav_msgs/Path to follow (pose stamps = when to be there); "
                            "\"\" disables it"),
     "goal_topic": ParamDoc("geometry_msgs/PoseStamped goal; \"\" disables it"),
@@ -244,6 +256,11 @@ class ReferenceInputs:
         for event in events:
             self.node.get_logger().info(str(event))
         return source
+
+    def pace(self, t_ns: int, q_hat, follow: bool = True):
+        """The active reference, paced (see :meth:`ReferenceManager.pace`)."""
+        with self._lock:
+            return self.manager.pace(int(t_ns), q_hat, follow)
 
     def postpone(self, t_ns: int, delay_ns: int) -> None:
         """Resume the active path or goal ``delay_ns`` later than planned (see

@@ -38,7 +38,9 @@ import math
 
 import numpy as np
 
-from ballbot_control.reference.trajectory import BrakingReference, HoldPosition, TimedPath
+from ballbot_control.reference.pacing import PacingConfig, ReferencePacer
+from ballbot_control.reference.trajectory import (BrakingReference, HoldPosition, TimedPath,
+                                                  delayed)
 from ballbot_msgs_py.config import require
 from ballbot_msgs_py.stamps import NS_PER_S
 from ballbot_sim.dynamics import N_X
@@ -65,6 +67,9 @@ class ReferenceSourcesConfig:
         Planar speed limit of velocity commands [m/s], > 0 (larger commands are scaled down).
     max_cmd_yaw_rate : float
         Yaw-rate limit of velocity commands [rad/s], >= 0.
+    pacing : PacingConfig
+        How a path or goal waits for a robot held back behind it
+        (:mod:`~ballbot_control.reference.pacing`).
     """
 
     nominal_speed: float = 0.3
@@ -72,6 +77,7 @@ class ReferenceSourcesConfig:
     stop_deceleration: float = 0.5
     max_cmd_speed: float = 0.6
     max_cmd_yaw_rate: float = 1.0
+    pacing: PacingConfig = PacingConfig()
 
     def __post_init__(self):
         require(self.nominal_speed > 0.0, "nominal_speed", f"must be > 0 m/s, got {self.nominal_speed}")
@@ -182,6 +188,7 @@ class ReferenceManager:
         self._cmd_stale_ns: int | None = None
         self.timed_end: tuple[int, np.ndarray] | None = None  # (last stamp [ns], last pose) of
         #                                                       the active timed path, if any
+        self.pacer = ReferencePacer(config.pacing)
 
     # ---- inputs -----------------------------------------------------------------------------
     def submit_path(self, frame: str, stamps_ns, xy, arrival_ns: int,
@@ -255,12 +262,31 @@ class ReferenceManager:
                                                                            TimedPath):
             return None
         delay = delay_ns / NS_PER_S
-        src = self.source
-        self.source = TimedPath(src.times + delay, src.points, src.yaw)
-        if self.timed_end is not None:
-            self.timed_end = (self.timed_end[0] + int(delay_ns), self.timed_end[1])
+        self._delay(delay)
         return ReferenceEvent(int(t_ns), self.kind, self.kind,
                               f"resumed {delay:.3f} s later than planned (paused by a safe stop)")
+
+    def _delay(self, delay: float) -> None:
+        """Shift the active timed path (and its expiry) ``delay`` [s] later."""
+        self.source = delayed(self.source, delay)
+        if self.timed_end is not None:
+            self.timed_end = (self.timed_end[0] + int(round(delay * NS_PER_S)), self.timed_end[1])
+
+    def pace(self, t_ns: int, q_hat, follow: bool = True):
+        """The active reference after pacing it at ``t_ns`` for the estimate ``q_hat`` (>= 2,).
+
+        A path or goal (a :class:`TimedPath`) that the robot lags along its direction waits
+        (:mod:`~ballbot_control.reference.pacing`); its expiry moves with it. With ``follow``
+        False (a safe stop holds the robot) the clock only re-anchors.
+        """
+        t_s = t_ns / NS_PER_S
+        if not follow or self.kind not in (PATH, GOAL) or not isinstance(self.source, TimedPath):
+            self.pacer.anchor(t_s)
+            return self.source
+        delay = self.pacer.advance(self.source, t_s, np.asarray(q_hat, dtype=float)[0:2])
+        if delay > 0.0:
+            self._delay(delay)
+        return self.source
 
     # ---- the control instant ------------------------------------------------------------------
     def current(self, t_ns: int, q_hat) -> tuple[object, list[ReferenceEvent]]:
@@ -332,6 +358,7 @@ class ReferenceManager:
     def _switch(self, kind, source, t_ns, events, detail) -> None:
         events.append(ReferenceEvent(int(t_ns), self.kind, kind, detail))
         self.timed_end = None
+        self.pacer.reset()
         self.kind, self.source = kind, source
 
 

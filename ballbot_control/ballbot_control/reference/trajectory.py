@@ -172,6 +172,13 @@ class BrakingReference:
                        rate[:, None] * self._shift, self.yaw)
 
 
+def delayed(path: TimedPath, delay: float) -> TimedPath:
+    """``path`` with every time ``delay`` [s] later (the same object when ``delay`` is 0)."""
+    if delay == 0.0:
+        return path
+    return TimedPath(path.times + delay, path.points, path.yaw)
+
+
 def from_waypoints(waypoints, speed: float, start_time: float = 0.0,
                    yaw: float = 0.0) -> TimedPath:
     """A :class:`TimedPath` following ``waypoints`` (K, 2) at constant ``speed`` [m/s] from
