@@ -47,6 +47,7 @@ nmpc_node:
       cbf_lambda: 10.0          # 1/s, Table 1; gamma = 1 - exp(-lambda step)
       robot_radius: 0.0         # m, added to every obstacle radius
       safety_margin: 0.04       # m, added as well (model error and the CBF holding at the nodes only; docs/SAFETY.md)
+      mover_margin: 0.1         # s; a moving obstacle's radius grows by this times its speed (two movers closing from either side; docs/SAFETY.md)
       max_obstacles: 4          # obstacle slots in the problem (relevance filter keeps nearest)
       reach_speed: 1.0          # m/s the robot may add within the horizon (relevance test)
       relevance_margin: 0.5     # m

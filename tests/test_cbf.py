@@ -64,6 +64,18 @@ def test_relevance_counts_moving_obstacles_by_their_speed():
     assert fast.count == 1 and slow.count == 0
 
 
+def test_a_movers_safety_radius_grows_with_its_speed_and_a_statics_does_not():
+    c = np.array([[1.0, 0.0], [0.0, 1.0]])
+    v = np.array([[0.0, 0.0], [0.3, -0.4]])             # a static and a 0.5 m/s mover
+    r = np.array([0.2, 0.25])
+    rel = cbf.select_relevant([0, 0], 0.0, c, v, r, [4, 9], 2, horizon=1.0, robot_radius=0.19,
+                              mover_margin=0.1)
+    slots = rel.slots.reshape(2, cbf.SLOT_SIZE)
+    by_id = dict(zip(rel.ids, slots[:, 4]))
+    assert by_id[4] == pytest.approx(0.2 + 0.19)
+    assert by_id[9] == pytest.approx(0.25 + 0.19 + 0.1 * 0.5)
+
+
 def test_timed_path_interpolates_and_holds():
     path = TimedPath([1.0, 3.0, 4.0], [[0.0, 0.0], [2.0, 0.0], [2.0, 1.0]], yaw=0.3)
     s = path.sample([0.0, 2.0, 3.5, 9.0])

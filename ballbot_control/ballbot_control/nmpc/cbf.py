@@ -132,7 +132,8 @@ def obstacle_arrays(obstacles: Sequence, t0_ns: int) -> tuple[np.ndarray, np.nda
 
 def select_relevant(robot_position, robot_speed: float, centres, velocities, radii, ids,
                     max_obstacles: int, horizon: float, robot_radius: float = 0.0,
-                    reach_speed: float = 1.0, margin: float = 0.5) -> Relevant:
+                    reach_speed: float = 1.0, margin: float = 0.5,
+                    mover_margin: float = 0.0) -> Relevant:
     """Pick the obstacles that can matter within the horizon, nearest gap first.
 
     Obstacle ``i`` is relevant when
@@ -161,11 +162,16 @@ def select_relevant(robot_position, robot_speed: float, centres, velocities, rad
         Extra speed [m/s] the robot may reach within the horizon.
     margin : float
         Extra distance [m].
+    mover_margin : float
+        Time [s]: each obstacle's safety radius grows by this times its speed. Two movers
+        closing on the robot from either side leave it no way out once it hugs their barriers at
+        the static margin (docs/SAFETY.md "Mover margin"); the grown disc keeps it away sooner.
     """
     p = np.asarray(robot_position, dtype=float).reshape(2)
     c = np.asarray(centres, dtype=float).reshape(-1, 2)
     v = np.asarray(velocities, dtype=float).reshape(-1, 2)
-    r = np.asarray(radii, dtype=float).reshape(-1) + robot_radius
+    r = (np.asarray(radii, dtype=float).reshape(-1) + robot_radius
+         + mover_margin * np.hypot(v[:, 0], v[:, 1]))
     slots = np.empty((max_obstacles, SLOT_SIZE))
     slots[:] = (p[0] + DUMMY_OFFSET, p[1] + DUMMY_OFFSET, 0.0, 0.0, DUMMY_RADIUS)
     if c.shape[0] == 0 or max_obstacles == 0:

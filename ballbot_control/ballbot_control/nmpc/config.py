@@ -57,6 +57,9 @@ class NmpcConfig:
     cbf_lambda: float = 10.0
     robot_radius: float = 0.0
     safety_margin: float = 0.04
+    #: s; a moving obstacle's safety radius grows by this times its speed: two movers closing
+    #: from either side trapped a robot that hugged them at the static margin (docs/SAFETY.md)
+    mover_margin: float = 0.1
     max_obstacles: int = 4
     reach_speed: float = 1.0
     relevance_margin: float = 0.5
@@ -112,6 +115,8 @@ class NmpcConfig:
         require(self.robot_radius >= 0.0, "robot_radius", f"must be >= 0, got {self.robot_radius}")
         require(self.safety_margin >= 0.0, "safety_margin",
                 f"must be >= 0, got {self.safety_margin}")
+        require(self.mover_margin >= 0.0, "mover_margin",
+                f"must be >= 0 s, got {self.mover_margin}")
         require(self.max_obstacles >= 0, "max_obstacles", f"must be >= 0, got {self.max_obstacles}")
         require(self.reach_speed >= 0.0, "reach_speed", f"must be >= 0, got {self.reach_speed}")
         require(self.slack_weight_l1 >= 0.0 and self.slack_weight_l2 > 0.0, "slack_weight_l2",
@@ -203,6 +208,8 @@ describe(NmpcConfig, {
     "body_rate_limit": ParamDoc("bound on the tilt and yaw rates over the horizon (soft rows, "
                                 "weighted as the tilt slack); 0 leaves the rates free", "rad/s",
                                 "[0, inf)"),
+    "mover_margin": ParamDoc("a moving obstacle's safety radius grows by this times its "
+                             "speed", "s", "[0, inf)"),
     "speed_slack_weight_l1": ParamDoc("L1 penalty on the speed-bound slack", "s/m", "[0, inf)"),
     "speed_slack_weight_l2": ParamDoc("L2 penalty on the speed-bound slack", "s^2/m^2",
                                       "(0, inf)"),

@@ -344,7 +344,7 @@ class Nmpc:
         return cbf.select_relevant(x0[0:2], float(np.hypot(x0[5], x0[6])), c, v, r, ids,
                                    self.n_slots, cfg.horizon,
                                    cfg.robot_radius + cfg.safety_margin,
-                                   cfg.reach_speed, cfg.relevance_margin)
+                                   cfg.reach_speed, cfg.relevance_margin, cfg.mover_margin)
 
     def _result(self, u, w, status, success, iters, solve_time, rel, kind,
                 blocked: int = 0) -> NmpcResult:
