@@ -101,11 +101,12 @@ def test_squeeze_between_two_movers_and_a_static_stays_clear(tmp_path):
 
 
 def test_paper_moving_under_10_percent_plant_mismatch_stays_clear(tmp_path):
-    scenario, t, q, qd = _run(tmp_path, "paper_moving", "--params", str(MISMATCH),
-                              "--duration", "12.0")
-    _assert_safe(scenario, t, q, qd, 12.0)
+    # the whole 15 s: the reference's nominal end is 12 s, but a paced reference ends later
+    # when the robot detours (0.17 m short at 12 s with pacing and the mover margin, measured)
+    scenario, t, q, qd = _run(tmp_path, "paper_moving", "--params", str(MISMATCH))
+    _assert_safe(scenario, t, q, qd, scenario.duration)
     goal = np.asarray(scenario.reference.waypoints[-1])
-    assert np.hypot(*(q[-1, 0:2] - goal)) <= 0.15        # it still gets there (ref ends at 12 s)
+    assert np.hypot(*(q[-1, 0:2] - goal)) <= 0.1         # it still gets there
 
 
 def test_paper_moving_under_20_percent_box_corner_mismatch_stays_safe(tmp_path):
