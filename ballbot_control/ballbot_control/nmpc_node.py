@@ -304,7 +304,8 @@ class NmpcNode(Node):
         return causes
 
     def _solve(self, estimate: StateEstimate, obstacles) -> None:
-        reference = self.reference.current(estimate.stamp_ns, estimate.x[:5])
+        # take pending inputs first: the stop causes read the active reference's kind
+        self.reference.current(estimate.stamp_ns, estimate.x[:5])
         if self.watch.lost:
             obstacles = held_obstacles(obstacles, estimate.stamp_ns,
                                        self.safe_stop.config.extrapolation_ns)
