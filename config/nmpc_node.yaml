@@ -26,6 +26,7 @@ nmpc_node:
                                 # the command takes the robot before the next solve; docs/SAFETY.md)
       solver: sqp_rti           # sqp_rti (real-time iterations) | ipopt (the reference)
       qp_solver: hpipm          # QP of the RTI: hpipm (stage-wise, fastest measured) | piqp | osqp | qpoases | ...
+      hpipm_mode: speed         # hpipm's preset: speed_abs | speed | balance | robust (fastest first)
       sqp_iterations: 1         # Gauss-Newton SQP iterations per control step
       initial_sqp_iterations: 30  # on the first step (cold start)
       max_iter: 200             # IPOPT iterations

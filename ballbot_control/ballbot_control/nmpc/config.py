@@ -16,6 +16,8 @@ from ballbot_msgs_py.config import require
 from ballbot_msgs_py.param_specs import ParamDoc, describe
 
 QP_SOLVERS = ("osqp", "qpoases", "hpipm", "qrqp", "daqp", "piqp", "proxqp")
+#: hpipm's preset modes, fastest first (hpipm's ``d_ocp_qp_ipm_arg_set_default``)
+HPIPM_MODES = ("speed_abs", "speed", "balance", "robust")
 
 
 @dataclass(frozen=True)
@@ -32,6 +34,9 @@ class NmpcConfig:
     short_first_interval: bool = True
     solver: str = "sqp_rti"
     qp_solver: str = "hpipm"
+    #: hpipm's preset; speed_abs skips the residual computation in each iteration (the
+    #: iterations stop on the complementarity gap alone)
+    hpipm_mode: str = "speed"
     sqp_iterations: int = 1
     initial_sqp_iterations: int = 30
     max_iter: int = 200
@@ -93,6 +98,8 @@ class NmpcConfig:
                 f"must be one of {sorted(SOLVERS)}, got {self.solver!r}")
         require(self.qp_solver in QP_SOLVERS, "qp_solver",
                 f"must be one of {list(QP_SOLVERS)}, got {self.qp_solver!r}")
+        require(self.hpipm_mode in HPIPM_MODES, "hpipm_mode",
+                f"must be one of {list(HPIPM_MODES)}, got {self.hpipm_mode!r}")
         require(self.sqp_iterations >= 0, "sqp_iterations", f"must be >= 0, got {self.sqp_iterations}")
         require(self.initial_sqp_iterations >= 0, "initial_sqp_iterations",
                 f"must be >= 0, got {self.initial_sqp_iterations}")
@@ -168,6 +175,7 @@ describe(NmpcConfig, {
     "control_period": ParamDoc("set by nmpc_node from control_rate", "s", derived=True),
     "solver": ParamDoc("sqp_rti (real-time iterations) or ipopt (the reference)"),
     "qp_solver": ParamDoc("QP solver of the RTI: " + ", ".join(QP_SOLVERS)),
+    "hpipm_mode": ParamDoc("hpipm's preset: " + ", ".join(HPIPM_MODES) + " (fastest first)"),
     "sqp_iterations": ParamDoc("Gauss-Newton SQP iterations per control step", "", "[0, inf)"),
     "initial_sqp_iterations": ParamDoc("SQP iterations of the first (cold) step", "",
                                        "[0, inf)"),

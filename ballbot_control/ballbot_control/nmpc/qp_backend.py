@@ -30,8 +30,9 @@ STAGE_WISE_PLUGINS = ("hpipm",)
 BACKUP_PLUGIN = "piqp"
 
 
-def plugin_options(plugin: str, structure: dict | None) -> dict:
-    """Options of CasADi conic ``plugin`` for a layout with ``structure`` (None: unstructured)."""
+def plugin_options(plugin: str, structure: dict | None, hpipm_mode: str = "speed") -> dict:
+    """Options of CasADi conic ``plugin`` for a layout with ``structure`` (None: unstructured);
+    ``hpipm_mode`` is hpipm's preset (``NmpcConfig.hpipm_mode``)."""
     opts: dict = {"error_on_fail": False}
     if plugin == "osqp":
         opts["osqp"] = {"verbose": False, "eps_abs": 1e-6, "eps_rel": 1e-6,
@@ -47,7 +48,7 @@ def plugin_options(plugin: str, structure: dict | None) -> dict:
             raise ValueError("hpipm needs the stage-wise QP layout")
         opts.update(structure)
         opts["inf"] = 1e4
-        opts["hpipm"] = {"iter_max": 100, "mode": "speed"}
+        opts["hpipm"] = {"iter_max": 100, "mode": hpipm_mode}
     return opts
 
 
@@ -61,14 +62,17 @@ class QpBackend:
     layout
         The QP layout: ``hessian`` (casadi.DM), ``a_sparsity`` (casadi.Sparsity), ``n_g``,
         ``n_w`` and ``structure`` (dict of the stage structure, or None).
+    hpipm_mode : str
+        hpipm's preset (``speed_abs``, ``speed``, ``balance``, ``robust``).
     """
 
-    def __init__(self, plugin: str, layout):
+    def __init__(self, plugin: str, layout, hpipm_mode: str = "speed"):
         self.plugin = plugin
         self.n_g, self.n_w = layout.n_g, layout.n_w
         pattern = {"h": layout.hessian.sparsity(), "a": layout.a_sparsity}
         structure = layout.structure if plugin in STAGE_WISE_PLUGINS else None
-        self.qp = casadi.conic("nmpc_qp", plugin, pattern, plugin_options(plugin, structure))
+        self.qp = casadi.conic("nmpc_qp", plugin, pattern,
+                               plugin_options(plugin, structure, hpipm_mode))
         self.backup_qp = None
         if plugin in STAGE_WISE_PLUGINS:
             self.backup_qp = casadi.conic("nmpc_qp_backup", BACKUP_PLUGIN, pattern,
