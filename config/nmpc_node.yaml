@@ -43,6 +43,9 @@ nmpc_node:
       stop_distance: 0.1        # m outside the obstacle's safety radius (the governor's stop point)
       disturbance_decay: 0.05   # s; d_hat's weight exp(-t / this) over the horizon (0: held; docs/SAFETY.md)
       disturbance_filter: 0.05  # s; low-pass of d_hat between control steps (0: raw; docs/SAFETY.md)
+      preparation: true         # prepare each QP one period ahead; the estimate waits for the QP alone (docs/PERFORMANCE.md)
+      preparation_reference_tolerance: 0.01  # m, m/s; a larger reference change since then solves the step whole
+      preparation_time_tolerance: 0.005      # s; real time: largest gap to the prepared instant
       use_cbf: true             # ablation: false removes the CBF constraints
       use_disturbance_compensation: true   # ablation: false ignores the ESO's d_hat
       cbf_lambda: 10.0          # 1/s, Table 1; gamma = 1 - exp(-lambda step)

@@ -10,7 +10,10 @@ load and caches hit them alike. Variants (all sqp_rti/hpipm on the stage-wise la
 * ``one compiled call``: one compiled function emits the QP's arrays; it and the QP are
   called plainly (CasADi converts each argument and result);
 * ``+ buffered QP``: the same arrays written into the QP's input buffers, the QP called
-  through ``Function.buffer()`` (the default).
+  through ``Function.buffer()``;
+* ``+ prepared ahead`` (the default in nmpc_node): the same, with each step's QP prepared
+  after the previous command (``Nmpc.prepare``), so the step times only the feedback phase;
+  the preparation's own time is reported beside it.
 
 Per variant and horizon: the step's CPU time (``time.thread_time``) and wall time, median and
 p95 over the steps after the cold first one, and the largest first-torque difference to the
@@ -31,6 +34,10 @@ from ballbot_control.nmpc.rti import RtiSolver
 from ballbot_msgs_py.obstacle_markers import ObstacleEstimate
 from ballbot_sim.dynamics import BallbotModel
 from tests import nmpc_closed_loop as cl
+
+
+#: the variant that prepares each step's QP after the previous command
+PREPARED = "+ prepared ahead"
 
 
 def _unbuffered(solver: RtiSolver) -> None:
@@ -58,7 +65,7 @@ def variants(cfg: NmpcConfig, model: BallbotModel) -> dict[str, Nmpc]:
     one_call = Nmpc(cfg, model)
     _unbuffered(one_call.solver)
     return {"reference": reference, "one compiled call": one_call,
-            "+ buffered QP": Nmpc(cfg, model)}
+            "+ buffered QP": Nmpc(cfg, model), PREPARED: Nmpc(cfg, model)}
 
 
 def lockstep(controllers: dict[str, Nmpc], model, duration: float) -> dict:
@@ -68,6 +75,7 @@ def lockstep(controllers: dict[str, Nmpc], model, duration: float) -> dict:
     names = list(controllers)
     cpu = {n: [] for n in names}
     wall = {n: [] for n in names}
+    prep_cpu = {n: [] for n in names}
     du = {n: 0.0 for n in names}
     fallbacks = {n: 0 for n in names}
     x = np.asarray(x0, dtype=float)
@@ -86,6 +94,11 @@ def lockstep(controllers: dict[str, Nmpc], model, duration: float) -> dict:
         for name in names:
             du[name] = max(du[name], float(np.max(np.abs(out[name].u - out[names[0]].u))))
             fallbacks[name] = out[name].fallback_count
+        for name in order:
+            if name == PREPARED:
+                c0 = time.thread_time()
+                controllers[name].prepare(t_ns + cl.CONTROL_NS, ref, seen)
+                prep_cpu[name].append(time.thread_time() - c0)
         x = np.asarray(plant(x, out[names[0]].u, t)).ravel()
     figures = {}
     for name in names:
@@ -94,6 +107,12 @@ def lockstep(controllers: dict[str, Nmpc], model, duration: float) -> dict:
             "cpu_median_ms": float(np.median(c)), "cpu_p95_ms": float(np.percentile(c, 95)),
             "wall_median_ms": float(np.median(w)), "wall_p95_ms": float(np.percentile(w, 95)),
             "max_du_Nm": du[name], "fallbacks": fallbacks[name], "steps": int(c.size)}
+        if prep_cpu[name]:
+            pc = np.array(prep_cpu[name][1:]) * 1e3
+            figures[name].update(prepare_cpu_median_ms=float(np.median(pc)),
+                                 prepare_cpu_p95_ms=float(np.percentile(pc, 95)),
+                                 prepared_share=controllers[name].preparation_counts["used"]
+                                 / max(1, controllers[name].steps))
     return figures
 
 
@@ -110,12 +129,15 @@ def run(quick: bool = False) -> dict:
             rows.append((cfg.stages, name, fig))
     figures["load_after"] = os.getloadavg()[0]
     print("| N | QP path | CPU median / p95 [ms] | wall median / p95 [ms] "
-          "| max du vs reference [N m] | fallbacks |")
-    print("|---|---|---|---|---|---|")
+          "| max du vs reference [N m] | fallbacks | preparation CPU median / p95 [ms] |")
+    print("|---|---|---|---|---|---|---|")
     for n, name, f in rows:
+        prep = (f"{f['prepare_cpu_median_ms']:.2f} / {f['prepare_cpu_p95_ms']:.2f} "
+                f"({100 * f['prepared_share']:.0f} % of the steps prepared)"
+                if "prepare_cpu_median_ms" in f else "")
         print(f"| {n} | {name} | {f['cpu_median_ms']:.2f} / {f['cpu_p95_ms']:.2f} | "
               f"{f['wall_median_ms']:.2f} / {f['wall_p95_ms']:.2f} | {f['max_du_Nm']:.1e} | "
-              f"{f['fallbacks']} |")
+              f"{f['fallbacks']} | {prep} |")
     print(f"\npaper_static, {rows[0][2]['steps']} timed steps per variant, all stepped on the "
           f"reference's states in rotating order; 1-min load average {figures['load_before']:.1f} "
           f"before, {figures['load_after']:.1f} after (2 cores).")

@@ -85,6 +85,8 @@ def run_scenario(sc, plant: ModelParams, config: NmpcConfig | None = None,
             res = controller.step(StateEstimate(t_ns, x_hat, eso.disturbance_estimate()),
                                   path, seen)
             u = np.clip(res.u, -10.0, 10.0)          # the plant's saturation (model.yaml)
+            # as nmpc_node does once the command is out: the next step's QP, a period ahead
+            controller.prepare(t_ns + PER_CONTROL * 5_000_000, path, seen)
             if on_step is not None:
                 on_step(res)
         x = np.asarray(step(x, u, t)).ravel()

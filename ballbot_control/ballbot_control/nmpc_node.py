@@ -338,6 +338,9 @@ class NmpcNode(Node):
         self.cmd_pub.publish(cmd)
         self.last = (estimate.stamp_ns, cmd)
         self.counts["commands"] += 1
+        # the next step's QP while the plant runs: its estimate then waits for the QP alone
+        self.controller.prepare(estimate.stamp_ns + self.period_ns
+                                + int(round(freshness.delay * NS)), reference, obstacles)
         states = result.states
         # built only when someone listens (RViz, a recorder): it costs the controller's core
         if self.path_pub.get_subscription_count() > 0 and np.all(np.isfinite(states)):
@@ -371,6 +374,10 @@ class NmpcNode(Node):
                        "fallback_count": r.fallback_count, "solver": self.controller.config.solver,
                        # QPs that hpipm did not solve and piqp answered (stage-wise layout)
                        "qp_backup_solves": getattr(self.controller.solver, "backup_solves", 0),
+                       # steps answered by the QP prepared a period ahead, and why not the rest
+                       **{f"prepared_{k}": v
+                          for k, v in self.controller.preparation_counts.items()},
+                       "prepare_time": r.prepare_time,
                        "stamp_ns": stamp_ns})
         values.update(self.reference.diagnostic_values())
         # publishers refused by DDS on any input (each (topic, policy) also logged once)

@@ -76,6 +76,14 @@ class NmpcConfig:
     speed_slack_weight_l1: float = 1.0e3
     speed_slack_weight_l2: float = 1.0e5
     time_budget: float | None = None
+    #: prepare each step's QP one control period ahead, after the command is sent (the
+    #: real-time iteration's preparation / feedback split, nmpc/preparation.py): the step
+    #: between an estimate and its command is then the QP alone
+    preparation: bool = True
+    #: largest change of any reference entry [m, m/s] between preparation and feedback
+    preparation_reference_tolerance: float = 0.01
+    #: s; largest gap between the prepared instant and the one a real-time step is posed at
+    preparation_time_tolerance: float = 0.005
     #: the reference governor (reference/governor.py): a goal inside an obstacle is replaced by
     #: a stop point stop_distance [m] outside the obstacle's safety radius
     use_reference_governor: bool = True
@@ -138,6 +146,12 @@ class NmpcConfig:
                 f"must be >= 0 s, got {self.disturbance_filter}")
         require(self.stop_distance >= 0.0, "stop_distance",
                 f"must be >= 0 m, got {self.stop_distance}")
+        require(self.preparation_reference_tolerance >= 0.0, "preparation_reference_tolerance",
+                f"must be >= 0, got {self.preparation_reference_tolerance}")
+        require(0.0 <= self.preparation_time_tolerance < self.control_period,
+                "preparation_time_tolerance",
+                f"must be in [0, control_period = {self.control_period}) s, "
+                f"got {self.preparation_time_tolerance}")
         require(self.time_budget is None or self.time_budget >= 0.0, "time_budget",
                 f"must be >= 0 s or null, got {self.time_budget}")
 
@@ -206,6 +220,13 @@ describe(NmpcConfig, {
     "tilt_slack_weight_l1": ParamDoc("L1 penalty on the tilt-bound slack", "1/rad", "[0, inf)"),
     "tilt_slack_weight_l2": ParamDoc("L2 penalty on the tilt-bound slack", "1/rad^2",
                                      "(0, inf)"),
+    "preparation": ParamDoc("prepare each step's QP one control period ahead (after the command "
+                            "is sent); the estimate then waits for the QP alone"),
+    "preparation_reference_tolerance": ParamDoc("largest reference change [m, m/s] between "
+                                                "preparation and feedback; beyond it the step "
+                                                "is solved whole", "", "[0, inf)"),
+    "preparation_time_tolerance": ParamDoc("largest gap between the prepared instant and a "
+                                           "real-time step's (below control_period)", "s", "[0, inf)"),
     "time_budget": ParamDoc("set by nmpc_node (realtime mode only)", "wall s", derived=True),
     "speed_limit": ParamDoc("bound on the ball speed over the horizon (soft rows, an octagon "
                             "inscribed in the circle of this radius)", "m/s", "(0, inf)"),

@@ -31,6 +31,12 @@ Design choices (see the README for the measurements behind them)
   at the shooting nodes of the nominal model; between nodes and under model error the plant can
   dip inside, so every safety radius is inflated by ``safety_margin`` (default 0.04 m,
   docs/SAFETY.md). ``min_h`` is reported with that radius.
+* Preparation and feedback (:mod:`~ballbot_control.nmpc.preparation`): :meth:`Nmpc.prepare`,
+  called once a command is out, linearizes the next step's QP along the shifted plan, with the
+  reference, obstacles and disturbance estimate known then; the next :meth:`Nmpc.step` only
+  fixes the initial state and solves that QP, unless its inputs changed beyond the tolerances
+  (then it solves the step whole). The stage-0 linearization is then at the predicted state,
+  not the estimate: the real-time iteration's usual split (docs/PERFORMANCE.md).
 * Failure handling: a failed QP/NLP, a non-finite answer or a solve longer than
   ``time_budget`` [wall s] or a diverged plan (:data:`PLAN_TILT_SANITY`) uses the shifted
   previous solution for up to 0.2 s, then a balance-and-brake LQR;
@@ -40,84 +46,21 @@ Design choices (see the README for the measurements behind them)
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
-from dataclasses import dataclass
 
 import numpy as np
 
 from ballbot_control.nmpc import cbf
 from ballbot_control.nmpc.config import NmpcConfig
 from ballbot_control.nmpc.fallback import Fallback, discrete_linearization, dlqr
+from ballbot_control.nmpc.preparation import Preparation, judge
+from ballbot_control.nmpc.results import NmpcResult, StateEstimate
 from ballbot_control.nmpc.solvers import OcpProblem, make_solver
 from ballbot_control.reference.governor import govern
 from ballbot_sim.dynamics import N_Q, N_U, N_X
 
 __all__ = ["Nmpc", "NmpcConfig", "NmpcResult", "StateEstimate"]
-
-
-@dataclass(frozen=True)
-class StateEstimate:
-    """Controller input: ``x = [q, q_dot]`` (10,) at ``stamp_ns`` and ``d_hat`` (5,), the
-    unmodelled generalized acceleration (ESO ``q_hat_3 - f_known``) [m/s^2, rad/s^2]."""
-
-    stamp_ns: int
-    x: np.ndarray
-    d_hat: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(N_Q))
-
-
-@dataclass(frozen=True)
-class NmpcResult:
-    """One control step's outcome.
-
-    Attributes
-    ----------
-    u : (3,) array
-        Wheel torques to apply [N m] (finite, within bounds).
-    states : (N+1, 10) array
-        Predicted trajectory (of the solve, or of the stored plan on a fallback).
-    inputs : (N, 3) array
-        Predicted inputs.
-    status : str
-        Solver status text.
-    success : bool
-        The solve succeeded and was in time.
-    iterations : int
-        SQP / IPOPT iterations.
-    solve_time : float
-        Wall time of the solve [s].
-    slack_max : float
-        Largest CBF slack in the solution [m^2] (0 without CBF).
-    min_h : float
-        Smallest barrier value over the predicted trajectory and the real obstacles [m^2]
-        (inf without obstacles).
-    active_obstacles : int
-        Real obstacles in the problem's slots.
-    fallback : str
-        "none", "shifted" or "lqr".
-    fallback_count : int
-        Fallbacks used so far (all kinds).
-    obstacle_ids : tuple of int
-        Ids in the slots.
-    reference_blocked : int
-        Reference samples the governor moved out of an obstacle on the goal (0: none).
-    """
-
-    u: np.ndarray
-    states: np.ndarray
-    inputs: np.ndarray
-    status: str
-    success: bool
-    iterations: int
-    solve_time: float
-    slack_max: float
-    min_h: float
-    active_obstacles: int
-    fallback: str
-    fallback_count: int
-    obstacle_ids: tuple = ()
-    reference_blocked: int = 0
 
 
 #: A plan beyond any of these is no plan: the Gauss-Newton step diverged (a QP reported success
@@ -156,6 +99,11 @@ class Nmpc:
         self.u_last = np.zeros(N_U)
         self._d_filtered = np.zeros(N_Q)
         self._d_t_ns: int | None = None
+        self._preparation: Preparation | None = None
+        #: steps answered by a prepared QP ("used") and why the others were not (see
+        #: :func:`~ballbot_control.nmpc.preparation.judge`; "none": nothing was prepared)
+        self.preparation_counts = dict.fromkeys(("used", "none", "time", "obstacles",
+                                                 "reference"), 0)
 
     def warm_up(self, keep: bool = False) -> None:
         """One cold solve at upright rest at t = 0 (loads the compiled code and the QP plugin,
@@ -179,6 +127,7 @@ class Nmpc:
         self.steps = 0
         self.fallback.count_shifted = self.fallback.count_lqr = 0
         self.fallback.plan = None
+        self.preparation_counts = dict.fromkeys(self.preparation_counts, 0)
 
     def predict(self, x0: np.ndarray, d_hat: np.ndarray, delay: float) -> np.ndarray:
         """The state ``delay`` [s] after ``x0`` under the last command (latency compensation).
@@ -198,17 +147,27 @@ class Nmpc:
             w = np.zeros(pr.nw)
             w[pr.ix] = x0
             return w, True
-        elapsed = (t_ns - self._w_t_ns) * 1e-9
-        xs, us = pr.states(self._w), pr.inputs(self._w)
-        nodes = pr.node_times
-        grid = nodes + elapsed                       # the new nodes on the old plan's clock
-        w = np.zeros(pr.nw)
-        for j in range(N_X):
-            w[pr.ix[:, j]] = np.interp(grid, nodes, xs[:, j])
-        for j in range(N_U):
-            w[pr.iu[:, j]] = np.interp(grid[:-1], nodes[:-1], us[:, j])
+        w = self._shifted(t_ns)
         w[pr.ix[0]] = x0
         return w, False
+
+    def _shifted(self, t_ns: int) -> np.ndarray:
+        """The stored plan on the nodes of a problem posed at ``t_ns``: states and inputs
+        interpolated linearly on the old plan's clock and held past its end."""
+        pr = self.problem
+        nodes = pr.node_times
+        grid = nodes + (t_ns - self._w_t_ns) * 1e-9   # the new nodes on the old plan's clock
+        j = np.clip(np.searchsorted(nodes, grid, side="right") - 1, 0, pr.n - 1)
+        frac = np.clip((grid - nodes[j]) / (nodes[j + 1] - nodes[j]), 0.0, 1.0)[:, None]
+        xs, us = pr.states(self._w), pr.inputs(self._w)
+        w = np.zeros(pr.nw)
+        w[pr.ix] = xs[j] + frac * (xs[j + 1] - xs[j])
+        # inputs live on the first N nodes: interpolate on those, hold the last
+        ju = np.minimum(j[:-1], pr.n - 2) if pr.n > 1 else np.zeros(pr.n, dtype=int)
+        fu = (np.clip((grid[:-1] - nodes[ju]) / (nodes[ju + 1] - nodes[ju]), 0.0, 1.0)[:, None]
+              if pr.n > 1 else np.zeros((pr.n, 1)))
+        w[pr.iu] = us[ju] + fu * (us[np.minimum(ju + 1, pr.n - 1)] - us[ju])
+        return w
 
     def reset(self) -> None:
         """Forget the warm start (the next step runs ``initial_sqp_iterations``) and the
@@ -216,6 +175,7 @@ class Nmpc:
         self._w = None
         self._d_filtered = np.zeros(N_Q)
         self._d_t_ns = None
+        self._preparation = None
 
     def filter_disturbance(self, d_hat: np.ndarray, t_ns: int) -> np.ndarray:
         """The low-passed d_hat (5,) for the step at ``t_ns``: ``d_f += a (d_hat - d_f)``,
@@ -269,25 +229,44 @@ class Nmpc:
             u = self.fallback.lqr(x0)
             self.fallback.count_lqr += 1
             return self._result(u, None, "non-finite estimate", False, 0, 0.0, None, "lqr")
+        prep, self._preparation = self._preparation, None
+        if (delay > 0.0 and prep is not None and prep.t_ns > t_ns
+                and abs(t_ns + delay * 1e9 - prep.t_ns) <= cfg.preparation_time_tolerance * 1e9):
+            delay = (prep.t_ns - t_ns) * 1e-9    # pose it at the prepared instant
         if delay > 0.0:
             x0 = self.predict(x0, d_hat, delay)
             t_ns += int(round(delay * 1e9))
         times = t_ns * 1e-9 + pr.node_times
         x_ref = np.asarray(reference.sample(times), dtype=float).reshape(pr.n + 1, N_X)
-        arrays = cbf.obstacle_arrays(obstacles, t_ns)
-        blocked = 0
-        if cfg.use_reference_governor and arrays[0].shape[0]:
-            x_ref, blocked = self._govern(reference, x_ref, x0, arrays)
-        rel = self._relevant(x0, arrays)
-        p = pr.pack(x0, d_hat, x_ref, rel.slots if self.n_slots else np.zeros(0))
-        w0, first = self._initial_guess(x0, t_ns)
-        try:
-            w, ok, status, iters = self.solver.solve(w0, p, first)
-        except RuntimeError as exc:  # a solver plugin error is a failed solve, not a crash
-            w, ok, status, iters = w0, False, f"solver error: {exc}"[:200], 0
+        verdict = "none"
+        if prep is not None:
+            verdict = judge(prep, t_ns, x_ref, frozenset(int(o.id) for o in obstacles),
+                            int(round(cfg.preparation_time_tolerance * 1e9)),
+                            cfg.preparation_reference_tolerance)
+        if cfg.preparation:
+            self.preparation_counts[verdict or "used"] += 1
+        if not verdict:
+            rel, blocked = prep.relevant, prep.blocked
+            try:
+                w, ok, status, iters = self.solver.feedback(x0)
+            except RuntimeError as exc:
+                w, ok, status, iters = None, False, f"solver error: {exc}"[:200], 0
+        else:
+            prep = None
+            arrays = cbf.obstacle_arrays(obstacles, t_ns)
+            blocked = 0
+            if cfg.use_reference_governor and arrays[0].shape[0]:
+                x_ref, blocked = self._govern(reference, x_ref, x0, arrays)
+            rel = self._relevant(x0, arrays)
+            p = pr.pack(x0, d_hat, x_ref, rel.slots if self.n_slots else np.zeros(0))
+            w0, first = self._initial_guess(x0, t_ns)
+            try:
+                w, ok, status, iters = self.solver.solve(w0, p, first)
+            except RuntimeError as exc:  # a solver plugin error is a failed solve, not a crash
+                w, ok, status, iters = w0, False, f"solver error: {exc}"[:200], 0
         solve_time = time.perf_counter() - t0
         late = cfg.time_budget is not None and solve_time > cfg.time_budget
-        ok = ok and np.all(np.isfinite(w))
+        ok = ok and w is not None and np.all(np.isfinite(w))
         if ok and not self._plausible(w):
             ok, status = False, "plan diverged (tilt, speed or CBF slack out of range)"
         self.steps += 1
@@ -300,10 +279,49 @@ class Nmpc:
             inputs = pr.inputs(w)
             self.fallback.accept(inputs, t_ns)
             return self._result(self.fallback.clip(inputs[0]), w, status, True, iters,
-                                solve_time, rel, "none", blocked)
+                                solve_time, rel, "none", blocked, prep)
         u, kind = self.fallback.command(x0, t_ns)   # a failed solve keeps the old warm start
         return self._result(u, w if ok else None, status + (" (late)" if late else ""), False,
-                            iters, solve_time, rel, kind, blocked)
+                            iters, solve_time, rel, kind, blocked, prep)
+
+    def prepare(self, t_ns: int, reference, obstacles=()) -> bool:
+        """Preparation phase of the next step, posed at ``t_ns`` [ns]; call it once the command
+        is sent (the real-time iteration's split: docs/PERFORMANCE.md).
+
+        The stored plan is shifted onto the next step's nodes and the QP is linearized along
+        it, with the reference sampled, the obstacles predicted and the governor and relevance
+        filter run for ``t_ns`` at the plan's own state there. The next :meth:`step` posed at
+        ``t_ns`` then only fixes the initial state and solves the QP, provided its inputs are
+        still those (:func:`~ballbot_control.nmpc.preparation.judge`); otherwise it runs the
+        whole step. Returns whether a QP was prepared (not without a plan, with
+        ``preparation`` off or on a layout that cannot).
+        """
+        cfg, pr = self.config, self.problem
+        self._preparation = None
+        if not (cfg.preparation and self._w is not None
+                and getattr(self.solver, "can_prepare", False)):
+            return False
+        t0 = time.perf_counter()
+        t_ns = int(t_ns)
+        w0 = self._shifted(t_ns)
+        x_pred = w0[pr.ix[0]]
+        if not np.all(np.isfinite(w0)):
+            return False
+        times = t_ns * 1e-9 + pr.node_times
+        x_ref_sampled = np.asarray(reference.sample(times), dtype=float).reshape(pr.n + 1, N_X)
+        arrays = cbf.obstacle_arrays(obstacles, t_ns)
+        x_ref, blocked = x_ref_sampled, 0
+        if cfg.use_reference_governor and arrays[0].shape[0]:
+            x_ref, blocked = self._govern(reference, x_ref_sampled, x_pred, arrays)
+        rel = self._relevant(x_pred, arrays)
+        p = pr.pack(x_pred, self._d_filtered, x_ref, rel.slots if self.n_slots else np.zeros(0))
+        try:
+            self.solver.prepare(w0, p)
+        except RuntimeError:
+            return False
+        self._preparation = Preparation(t_ns, x_ref_sampled, frozenset(int(i) for i in arrays[3]),
+                                        rel, blocked, time.perf_counter() - t0)
+        return True
 
     def _plausible(self, w: np.ndarray) -> bool:
         """Whether the solution ``w`` is a plan at all (see :data:`PLAN_TILT_SANITY`)."""
@@ -323,6 +341,7 @@ class Nmpc:
         """
         x0 = np.asarray(estimate.x, dtype=float).reshape(N_X)
         self.fallback.count_lqr += 1
+        self._preparation = None
         return self._result(self.fallback.lqr(x0), None, status, False, 0, 0.0, None, "lqr")
 
     def _govern(self, reference, x_ref, x0, arrays) -> tuple[np.ndarray, int]:
@@ -347,7 +366,7 @@ class Nmpc:
                                    cfg.reach_speed, cfg.relevance_margin, cfg.mover_margin)
 
     def _result(self, u, w, status, success, iters, solve_time, rel, kind,
-                blocked: int = 0) -> NmpcResult:
+                blocked: int = 0, prep: Preparation | None = None) -> NmpcResult:
         pr = self.problem
         if w is None:
             states = np.full((pr.n + 1, N_X), np.nan)
@@ -368,4 +387,5 @@ class Nmpc:
             success=success, iterations=int(iters), solve_time=float(solve_time),
             slack_max=slack, min_h=min_h, active_obstacles=rel.count if rel else 0,
             fallback=kind, fallback_count=self.fallback.count,
-            obstacle_ids=tuple(rel.ids) if rel else (), reference_blocked=int(blocked))
+            obstacle_ids=tuple(rel.ids) if rel else (), reference_blocked=int(blocked),
+            prepared=prep is not None, prepare_time=prep.prepare_time if prep else 0.0)

@@ -157,9 +157,25 @@ class BufferedQp:
 
         The arrays are the buffers' own, overwritten by the next call.
         """
+        self.prepare(w)
+        return self.feedback()
+
+    def prepare(self, w: np.ndarray) -> None:
+        """The QP's data at the iterate ``w`` (the compiled data call), into the QP's inputs."""
         self.w[:] = w
         self._point(self._data_buffer, self._data_args, self._data_results)
         self._data_eval()
+
+    def feedback(self, fixed_bounds: slice | None = None, fixed_value=None):
+        """The QP on the prepared data, ``(x, lam_a, lam_x, stats)`` as :meth:`solve`.
+
+        ``fixed_value`` replaces both bounds ``lbx[fixed_bounds]`` and ``ubx[fixed_bounds]``
+        first: the initial-state step ``x0 - x_0`` of a problem prepared before ``x0`` was known
+        (the real-time iteration's feedback phase).
+        """
+        if fixed_bounds is not None:
+            self.args["lbx"][fixed_bounds] = fixed_value
+            self.args["ubx"][fixed_bounds] = fixed_value
         self._point(self._qp_buffer, self._qp_args, self._qp_results)
         self._qp_eval()
         stats = self._qp_buffer.stats()
@@ -177,4 +193,3 @@ class BufferedQp:
             return (np.asarray(sol["x"]).ravel(), np.asarray(sol["lam_a"]).ravel(),
                     np.asarray(sol["lam_x"]).ravel(), stats)
         return x, self.results["lam_a"], self.results["lam_x"], stats
-

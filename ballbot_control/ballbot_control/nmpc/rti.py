@@ -118,6 +118,9 @@ class QpLayout:
 
     name = "layout"
     structure: dict | None = None
+    #: where ``lbx``/``ubx`` fix the step of the initial state (a slice of the QP's variables),
+    #: or None when the layout fixes it by constraint rows
+    fixed_x0: slice | None = None
 
     def __init__(self, problem):
         pr = self.problem = problem
@@ -289,6 +292,7 @@ class RtiSolver:
         self.lam_a = np.zeros(self.layout.n_g)
         self.lam_x = np.zeros(pr.nw)
         self.fused = fused
+        self._prepared: tuple[np.ndarray, np.ndarray] | None = None
         if fused:
             # one compiled call emits exactly the QP's arrays, written into the QP's own input
             # buffers; the QP is then called on them (qp_backend.BufferedQp)
@@ -325,14 +329,52 @@ class RtiSolver:
 
     def solve(self, w0, p, first: bool):
         """``iters`` Gauss-Newton steps from ``w0``; returns ``(w, ok, status, iterations)``."""
-        w = np.array(w0, dtype=float)
-        iters = self.initial_iterations if first else self.iterations
-        ok, status = iters > 0, "no iterations" if iters <= 0 else "ok"
-        done = 0
         if self.fused:
             self.buffered.set_parameters(p)
+        iters = self.initial_iterations if first else self.iterations
+        return self._iterate(np.array(w0, dtype=float), p, iters, first, None)
+
+    @property
+    def can_prepare(self) -> bool:
+        """Whether the QP can be prepared before the initial state is known: the compiled data
+        call, on a layout that fixes ``x_0`` by simple bounds (the stage-wise one)."""
+        return self.fused and self.layout.fixed_x0 is not None and self.iterations > 0
+
+    def prepare(self, w0, p) -> None:
+        """Preparation phase of a real-time iteration: the QP data at the guess ``w0`` with the
+        parameters ``p``, computed before the initial state is known (``p``'s initial state is
+        the guess's own, ``w0``'s ``x_0``). :meth:`feedback` then solves it for the real one."""
+        if not self.can_prepare:
+            raise ValueError("this solver cannot prepare its QP (needs the compiled data call "
+                             "on the stage-wise layout and sqp_iterations >= 1)")
+        self._prepared = (np.array(w0, dtype=float), np.array(p, dtype=float))
+        self.buffered.set_parameters(self._prepared[1])
+        self.buffered.prepare(self._prepared[0])
+
+    def feedback(self, x0):
+        """Feedback phase: the prepared QP for the initial state ``x0`` (10,), i.e. with the
+        step ``dx_0 = x0 - x_0`` fixed, then the remaining ``sqp_iterations - 1`` iterations as
+        :meth:`solve` runs them. Returns ``(w, ok, status, iterations)``."""
+        if self._prepared is None:
+            raise ValueError("feedback() without a prepared QP")
+        w0, p = self._prepared
+        self._prepared = None
+        x0 = np.asarray(x0, dtype=float).reshape(N_X)
+        dx0 = x0 - w0[self.problem.ix[0]]
+        first_qp = self.buffered.feedback(self.layout.fixed_x0, dx0)
+        p = p.copy()
+        p[0:N_X] = x0                  # the later iterations fix x_0 at the real state
+        self.buffered.set_parameters(p)
+        return self._iterate(w0, p, self.iterations, False, first_qp)
+
+    def _iterate(self, w, p, iters, first, first_qp):
+        """Gauss-Newton steps from ``w``; ``first_qp``: the first QP's answer, already solved."""
+        ok, status = iters > 0, "no iterations" if iters <= 0 else "ok"
+        done = 0
         for _ in range(iters):
-            if self.fused:
+            if first_qp is not None:
+                (sol_x, lam_a, lam_x, stats), first_qp = first_qp, None
+            elif self.fused:
                 sol_x, lam_a, lam_x, stats = self.buffered.solve(w)
             else:
                 sol_x, lam_a, lam_x, stats = self._reference_qp(w, p)

@@ -34,6 +34,7 @@ class StageWiseLayout(QpLayout):
     """The QP posed stage by stage (``qp_solver: hpipm``); ``structure`` holds the stage sizes."""
 
     name = "stage_wise"
+    fixed_x0 = slice(0, N_X)
 
     def _build_pattern(self) -> None:
         pr, n, m = self.problem, self.n, self.m

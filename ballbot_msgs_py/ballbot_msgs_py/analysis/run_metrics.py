@@ -19,7 +19,11 @@ it what a bag holds; both therefore agree on the definitions:
     ``{"angles_deg", "rates_deg_s"}``: RMS of the estimate error of the tilt angles (phi_x, phi_y)
     and of their rates, over estimates paired with ground truth of exactly the same stamp.
 ``nmpc_solve_ms``
-    ``{"median", "p95", "max"}`` of the controller's solve times [ms].
+    ``{"median", "p95", "max"}`` of the controller's solve times [ms] (from the estimate to the
+    command: for a step answered by a QP prepared a period ahead, the feedback phase).
+``nmpc_prepare_ms``, ``nmpc_prepared_share``
+    the preparation phases' times [ms] (run after the previous command) and the share of the
+    steps answered by a prepared QP.
 ``real_time_factor``
     sim time over wall time, both measured between the first and the last ground-truth message
     (:func:`real_time_factor`): start-up (compilation, discovery) and shutdown are excluded.
@@ -265,19 +269,32 @@ def diagnostic_figures(records: Sequence[tuple[int, str, Mapping]]) -> dict:
     cumulative counters: the last value of each status is taken, summed over statuses.
     """
     solve: dict[tuple[str, int], float] = {}
+    prepare: dict[tuple[str, int], float] = {}
     fallbacks: dict[str, float] = {}
     misses: dict[str, float] = {}
+    prepared: dict[str, tuple[float, float]] = {}
     for stamp, name, values in records:
         if "nmpc" in name.lower():
             value = solve_ms_of(values)
             if value is not None:
                 solve.setdefault((name, stamp), value)
+            if _number(values.get("prepare_time")):
+                prepare.setdefault((name, stamp), _number(values["prepare_time"]) * 1000.0)
+            used, commands = _number(values.get("prepared_used")), _number(values.get("commands"))
+            if used is not None and commands:
+                prepared[name] = (used, commands)
         for table, keys in ((fallbacks, FALLBACK_KEYS), (misses, DEADLINE_KEYS)):
             for key in keys:
                 if key in values and _number(values[key]) is not None:
                     table[name] = max(table.get(name, 0.0), _number(values[key]))
                     break
+    used = sum(u for u, _ in prepared.values())
+    commands = sum(c for _, c in prepared.values())
     return {"nmpc_solve_ms": solve_stats(list(solve.values())),
+            # steps answered by a QP prepared a period ahead: their solve time is the feedback
+            # phase; the preparation ran after the previous command
+            "nmpc_prepare_ms": solve_stats(list(prepare.values())),
+            "nmpc_prepared_share": round(used / commands, 4) if commands else None,
             "solver_fallbacks": int(sum(fallbacks.values())) if fallbacks else None,
             "deadline_misses": int(sum(misses.values())) if misses else None}
 

@@ -460,6 +460,7 @@ def _fmt(value, unit="") -> str:
 def format_table(summary: dict) -> str:
     """The compact end-of-run table."""
     solve = summary.get("nmpc_solve_ms") or {}
+    prepare = summary.get("nmpc_prepare_ms") or {}
     eso = summary.get("eso_rmse") or {}
     rows = [
         ("scenario", summary["scenario"]), ("status", summary.get("status", "")),
@@ -475,6 +476,8 @@ def format_table(summary: dict) -> str:
                      f"{_fmt(eso.get('rates_deg_s'), ' deg/s')}"),
         ("NMPC solve", f"median {_fmt(solve.get('median'))} / p95 {_fmt(solve.get('p95'))} / "
                        f"max {_fmt(solve.get('max'))} ms"),
+        ("NMPC prepared ahead", f"{_fmt(summary.get('nmpc_prepared_share'))} of the steps, "
+                                f"preparation median {_fmt(prepare.get('median'))} ms"),
         ("fallbacks / deadline misses", f"{_fmt(summary['solver_fallbacks'])} / "
                                         f"{_fmt(summary['deadline_misses'])}"),
     ]
