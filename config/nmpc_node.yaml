@@ -26,7 +26,7 @@ nmpc_node:
                                 # the command takes the robot before the next solve; docs/SAFETY.md)
       solver: sqp_rti           # sqp_rti (real-time iterations) | ipopt (the reference)
       qp_solver: hpipm          # QP of the RTI: hpipm (stage-wise, fastest measured) | piqp | osqp | qpoases | ...
-      hpipm_mode: speed         # hpipm's preset: speed_abs | speed | balance | robust (fastest first)
+      hpipm_mode: speed_abs     # hpipm's preset: speed_abs | speed | balance | robust (fastest first)
       sqp_iterations: 1         # Gauss-Newton SQP iterations per control step
       initial_sqp_iterations: 30  # on the first step (cold start)
       max_iter: 200             # IPOPT iterations
@@ -46,6 +46,8 @@ nmpc_node:
       preparation: true         # prepare each QP one period ahead; the estimate waits for the QP alone (docs/PERFORMANCE.md)
       preparation_reference_tolerance: 0.01  # m, m/s; a larger reference change since then solves the step whole
       preparation_time_tolerance: 0.005      # s; real time: largest gap to the prepared instant
+      preparation_state_tolerance: 0.15      # m, rad, m/s, rad/s; a larger estimate - prediction gap solves the step whole
+      preparation_disturbance_tolerance: 1.0 # m/s^2, rad/s^2; likewise for a change of d_hat
       use_cbf: true             # ablation: false removes the CBF constraints
       use_disturbance_compensation: true   # ablation: false ignores the ESO's d_hat
       cbf_lambda: 10.0          # 1/s, Table 1; gamma = 1 - exp(-lambda step)

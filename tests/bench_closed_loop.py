@@ -3,7 +3,9 @@ deadline misses and the command latency (measurement stamp -> command receipt, w
 
 The latency is measured by an independent subscriber in this process: for every control instant
 t_k it notes the wall time at which the measurement stamped t_k and the command stamped t_k
-arrive; the difference is what the ESO + controller chain costs.
+arrive; the difference is what the ESO + controller chain costs. The real-time leg runs twice:
+with the controller's preparation phase (the default) and without it (``nmpc.preparation:
+false``), one after the other.
 """
 
 from __future__ import annotations
@@ -72,21 +74,35 @@ def _latency_listener(stop: threading.Event, samples: list[float]) -> None:
         rclpy.try_shutdown(context=context)
 
 
-def run(quick: bool = False) -> dict:
-    out = Path(tempfile.mkdtemp(prefix="bench_closed_loop_"))
-    duration = ["--duration", "5"] if quick else []
-    lockstep = _orchestrate(duration, out / "lockstep")
+#: nmpc_node parameters that switch the preparation phase off (the comparison leg)
+NO_PREPARATION = "nmpc_node:\n  ros__parameters:\n    nmpc:\n      preparation: false\n"
+
+
+def _realtime_leg(args: list[str], out: Path) -> tuple[dict, np.ndarray]:
+    """One ``--realtime`` run with the latency listener beside it: (summary, latencies [ms])."""
     samples: list[float] = []
     stop = threading.Event()
     listener = threading.Thread(target=_latency_listener, args=(stop, samples), daemon=True)
     listener.start()
     time.sleep(1.0)
     try:
-        realtime = _orchestrate(["--realtime", *duration], out / "realtime")
+        summary = _orchestrate(["--realtime", *args], out)
     finally:
         stop.set()
         listener.join(5)
-    lat = np.array(samples) if samples else np.array([np.nan])
+    return summary, (np.array(samples) if samples else np.array([np.nan]))
+
+
+def run(quick: bool = False) -> dict:
+    out = Path(tempfile.mkdtemp(prefix="bench_closed_loop_"))
+    duration = ["--duration", "5"] if quick else []
+    lockstep = _orchestrate(duration, out / "lockstep")
+    params = out / "no_preparation.yaml"
+    params.write_text(NO_PREPARATION)
+    realtime, lat = _realtime_leg(duration, out / "realtime")
+    unprepared, lat_off = _realtime_leg([*duration, "--params", str(params)],
+                                        out / "realtime_unprepared")
+
     def rnd(value, digits):
         return None if value is None else round(value, digits)
 
@@ -104,12 +120,19 @@ def run(quick: bool = False) -> dict:
         "realtime_collision": realtime.get("collision"),
         "realtime_max_tilt_deg": rnd(realtime.get("max_tilt_deg"), 1),
         "realtime_final_error_m": rnd(realtime.get("final_error_m"), 4),
-        "command_latency_samples": int(len(samples)),
+        "realtime_prepared_share": realtime.get("nmpc_prepared_share"),
+        "command_latency_samples": int(lat.size),
         "command_latency_median_ms": round(float(np.median(lat)), 2),
         "command_latency_p95_ms": round(float(np.percentile(lat, 95)), 2),
+        "command_latency_p99_ms": round(float(np.percentile(lat, 99)), 2),
         "command_latency_max_ms": round(float(np.max(lat)), 2),
+        "unprepared_command_latency_median_ms": round(float(np.median(lat_off)), 2),
+        "unprepared_command_latency_p99_ms": round(float(np.percentile(lat_off, 99)), 2),
+        "unprepared_deadline_misses": unprepared.get("deadline_misses"),
         "nmpc_solve_ms_lockstep": lockstep.get("nmpc_solve_ms"),
         "nmpc_solve_ms_realtime": realtime.get("nmpc_solve_ms"),
+        "nmpc_prepare_ms_realtime": realtime.get("nmpc_prepare_ms"),
+        "nmpc_solve_ms_realtime_unprepared": unprepared.get("nmpc_solve_ms"),
     }
     print("| figure | value |\n|---|---|")
     for key, value in figures.items():

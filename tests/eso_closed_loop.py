@@ -109,7 +109,8 @@ def run_scenario(sc, plant: ModelParams, config: NmpcConfig | None = None,
                 speed=round(float(speed.max()), 3),
                 speed_last_2s=round(float(speed[T >= T[-1] - 2.0].max()), 3),
                 final_error=round(float(np.hypot(*(X[-1, :2] - goal))), 3),
-                fallbacks=controller.fallback.count)
+                fallbacks=controller.fallback.count,
+                prepared=round(controller.preparation_counts["used"] / max(1, controller.steps), 3))
 
 
 SWEPT_ROBOT = """name: obstacle_through_robot

@@ -13,7 +13,7 @@ import pytest
 
 from ballbot_control.nmpc import cbf
 from ballbot_control.nmpc.controller import Nmpc, NmpcConfig, StateEstimate
-from ballbot_control.nmpc.preparation import Preparation, judge
+from ballbot_control.nmpc.preparation import Preparation, Tolerances, judge
 from ballbot_control.reference.trajectory import from_waypoints
 from ballbot_msgs_py.obstacle_markers import ObstacleEstimate
 from ballbot_sim.dynamics import BallbotModel, N_X
@@ -26,24 +26,29 @@ OBSTACLES = [ObstacleEstimate(7, np.array([1.0, 0.45]), np.array([0.0, -0.1]), 0
 
 
 def _prep(t_ns=1_000, ids=frozenset({1, 2})):
-    return Preparation(t_ns, np.zeros((3, 10)), ids, None, 0, 1e-3)
+    return Preparation(t_ns, np.zeros((3, 10)), ids, None, 0, 1e-3, np.zeros(10), np.zeros(5))
 
 
 def test_judge_names_each_reason_and_accepts_matching_inputs():
     prep = _prep()
-    x_ref = np.zeros((3, 10))
-    assert judge(None, 1_000, x_ref, frozenset({1, 2}), 0, 0.01) == "none"
-    assert judge(prep, 1_000, x_ref, frozenset({1, 2}), 0, 0.01) == ""
-    assert judge(prep, 1_001, x_ref, frozenset({1, 2}), 0, 0.01) == "time"
-    assert judge(prep, 1_400, x_ref, frozenset({1, 2}), 500, 0.01) == ""
-    assert judge(prep, 1_000, x_ref, frozenset({1}), 0, 0.01) == "obstacles"
+    tol = Tolerances(time_ns=0, reference=0.01, state=0.15, disturbance=1.0)
+    x_ref, x0, d = np.zeros((3, 10)), np.zeros(10), np.zeros(5)
+    ids = frozenset({1, 2})
+    assert judge(None, 1_000, x_ref, ids, x0, d, tol) == "none"
+    assert judge(prep, 1_000, x_ref, ids, x0, d, tol) == ""
+    assert judge(prep, 1_001, x_ref, ids, x0, d, tol) == "time"
+    assert judge(prep, 1_400, x_ref, ids, x0, d, Tolerances(500, 0.01, 0.15, 1.0)) == ""
+    assert judge(prep, 1_000, x_ref, frozenset({1}), x0, d, tol) == "obstacles"
     moved = x_ref.copy()
     moved[2, 0] = 0.011
-    assert judge(prep, 1_000, moved, frozenset({1, 2}), 0, 0.01) == "reference"
+    assert judge(prep, 1_000, moved, ids, x0, d, tol) == "reference"
     moved[2, 0] = 0.009
-    assert judge(prep, 1_000, moved, frozenset({1, 2}), 0, 0.01) == ""
+    assert judge(prep, 1_000, moved, ids, x0, d, tol) == ""
     moved[2, 0] = np.nan                       # a NaN reference is never "unchanged"
-    assert judge(prep, 1_000, moved, frozenset({1, 2}), 0, 0.01) == "reference"
+    assert judge(prep, 1_000, moved, ids, x0, d, tol) == "reference"
+    assert judge(prep, 1_000, x_ref, ids, np.r_[np.zeros(7), 0.16, 0, 0], d, tol) == "state"
+    assert judge(prep, 1_000, x_ref, ids, np.r_[np.zeros(7), 0.14, 0, 0], d, tol) == ""
+    assert judge(prep, 1_000, x_ref, ids, x0, np.r_[0, 0, 1.2, 0, 0], tol) == "disturbance"
 
 
 def _warm(config=None) -> Nmpc:
@@ -127,6 +132,10 @@ def test_changed_inputs_solve_the_step_whole():
     ctrl.prepare(t_ns + 2 * PERIOD_NS, PATH, OBSTACLES)
     assert not ctrl.step(StateEstimate(t_ns + 3 * PERIOD_NS, x), PATH, OBSTACLES).prepared
     assert ctrl.preparation_counts["time"] == 1
+    ctrl.prepare(t_ns + 4 * PERIOD_NS, PATH, OBSTACLES)
+    kicked = ctrl._preparation.x_predicted + np.r_[np.zeros(5), 0.3, 0, 0, 0, 0]
+    assert not ctrl.step(StateEstimate(t_ns + 4 * PERIOD_NS, kicked), PATH, OBSTACLES).prepared
+    assert ctrl.preparation_counts["state"] == 1
 
 
 def test_a_real_time_step_is_posed_at_the_prepared_instant():

@@ -35,8 +35,9 @@ class NmpcConfig:
     solver: str = "sqp_rti"
     qp_solver: str = "hpipm"
     #: hpipm's preset; speed_abs skips the residual computation in each iteration (the
-    #: iterations stop on the complementarity gap alone)
-    hpipm_mode: str = "speed"
+    #: iterations stop on the complementarity gap alone): the QP 9-25 % faster than "speed",
+    #: the same collisions, falls and speed excursions on the safety screen (docs/PERFORMANCE.md)
+    hpipm_mode: str = "speed_abs"
     sqp_iterations: int = 1
     initial_sqp_iterations: int = 30
     max_iter: int = 200
@@ -84,6 +85,12 @@ class NmpcConfig:
     preparation_reference_tolerance: float = 0.01
     #: s; largest gap between the prepared instant and the one a real-time step is posed at
     preparation_time_tolerance: float = 0.005
+    #: largest |estimate - predicted state| entry [m, rad, m/s, rad/s] for a prepared QP: the
+    #: paper's D(t) alone moves the rates by up to 0.11 rad/s within one period (measured)
+    preparation_state_tolerance: float = 0.15
+    #: largest change of a d_hat entry [m/s^2, rad/s^2] for a prepared QP (under D(t) up to
+    #: 0.62 between two periods, measured)
+    preparation_disturbance_tolerance: float = 1.0
     #: the reference governor (reference/governor.py): a goal inside an obstacle is replaced by
     #: a stop point stop_distance [m] outside the obstacle's safety radius
     use_reference_governor: bool = True
@@ -148,6 +155,8 @@ class NmpcConfig:
                 f"must be >= 0 m, got {self.stop_distance}")
         require(self.preparation_reference_tolerance >= 0.0, "preparation_reference_tolerance",
                 f"must be >= 0, got {self.preparation_reference_tolerance}")
+        for name in ("preparation_state_tolerance", "preparation_disturbance_tolerance"):
+            require(getattr(self, name) >= 0.0, name, f"must be >= 0, got {getattr(self, name)}")
         require(0.0 <= self.preparation_time_tolerance < self.control_period,
                 "preparation_time_tolerance",
                 f"must be in [0, control_period = {self.control_period}) s, "
@@ -227,6 +236,12 @@ describe(NmpcConfig, {
                                                 "is solved whole", "", "[0, inf)"),
     "preparation_time_tolerance": ParamDoc("largest gap between the prepared instant and a "
                                            "real-time step's (below control_period)", "s", "[0, inf)"),
+    "preparation_state_tolerance": ParamDoc("largest gap [m, rad, m/s, rad/s] between the "
+                                            "estimate and the state the QP was prepared at; "
+                                            "beyond it the step is solved whole", "", "[0, inf)"),
+    "preparation_disturbance_tolerance": ParamDoc("largest change of d_hat [m/s^2, rad/s^2] "
+                                                  "since the preparation; beyond it the step is "
+                                                  "solved whole", "", "[0, inf)"),
     "time_budget": ParamDoc("set by nmpc_node (realtime mode only)", "wall s", derived=True),
     "speed_limit": ParamDoc("bound on the ball speed over the horizon (soft rows, an octagon "
                             "inscribed in the circle of this radius)", "m/s", "(0, inf)"),

@@ -54,7 +54,7 @@ import numpy as np
 from ballbot_control.nmpc import cbf
 from ballbot_control.nmpc.config import NmpcConfig
 from ballbot_control.nmpc.fallback import Fallback, discrete_linearization, dlqr
-from ballbot_control.nmpc.preparation import Preparation, judge
+from ballbot_control.nmpc.preparation import Preparation, Tolerances, judge
 from ballbot_control.nmpc.results import NmpcResult, StateEstimate
 from ballbot_control.nmpc.solvers import OcpProblem, make_solver
 from ballbot_control.reference.governor import govern
@@ -103,7 +103,11 @@ class Nmpc:
         #: steps answered by a prepared QP ("used") and why the others were not (see
         #: :func:`~ballbot_control.nmpc.preparation.judge`; "none": nothing was prepared)
         self.preparation_counts = dict.fromkeys(("used", "none", "time", "obstacles",
-                                                 "reference"), 0)
+                                                 "reference", "state", "disturbance"), 0)
+        self._tolerances = Tolerances(int(round(cfg.preparation_time_tolerance * 1e9)),
+                                      cfg.preparation_reference_tolerance,
+                                      cfg.preparation_state_tolerance,
+                                      cfg.preparation_disturbance_tolerance)
 
     def warm_up(self, keep: bool = False) -> None:
         """One cold solve at upright rest at t = 0 (loads the compiled code and the QP plugin,
@@ -240,9 +244,8 @@ class Nmpc:
         x_ref = np.asarray(reference.sample(times), dtype=float).reshape(pr.n + 1, N_X)
         verdict = "none"
         if prep is not None:
-            verdict = judge(prep, t_ns, x_ref, frozenset(int(o.id) for o in obstacles),
-                            int(round(cfg.preparation_time_tolerance * 1e9)),
-                            cfg.preparation_reference_tolerance)
+            verdict = judge(prep, t_ns, x_ref, frozenset(int(o.id) for o in obstacles), x0,
+                            d_hat, self._tolerances)
         if cfg.preparation:
             self.preparation_counts[verdict or "used"] += 1
         if not verdict:
@@ -320,7 +323,8 @@ class Nmpc:
         except RuntimeError:
             return False
         self._preparation = Preparation(t_ns, x_ref_sampled, frozenset(int(i) for i in arrays[3]),
-                                        rel, blocked, time.perf_counter() - t0)
+                                        rel, blocked, time.perf_counter() - t0, x_pred.copy(),
+                                        self._d_filtered.copy())
         return True
 
     def _plausible(self, w: np.ndarray) -> bool:

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Preparation", "judge"]
+__all__ = ["Preparation", "Tolerances", "judge"]
 
 
 @dataclass(frozen=True)
@@ -39,6 +39,10 @@ class Preparation:
         Reference samples the governor moved.
     prepare_time : float
         Wall time of the preparation [s].
+    x_predicted : (10,) array
+        The state the QP was linearized at (the shifted plan's at ``t_ns``).
+    d_hat : (5,) array
+        The disturbance estimate it was posed with.
     """
 
     t_ns: int
@@ -47,10 +51,38 @@ class Preparation:
     relevant: object
     blocked: int
     prepare_time: float
+    x_predicted: np.ndarray
+    d_hat: np.ndarray
+
+
+@dataclass(frozen=True)
+class Tolerances:
+    """How far the feedback instant's inputs may be from the prepared ones (see :func:`judge`).
+
+    Attributes
+    ----------
+    time_ns : int
+        Largest ``|t_ns - prepared.t_ns|`` [ns] (real time: the latency compensation's delay
+        varies from step to step; the step is then posed at the prepared instant).
+    reference : float
+        Largest change of any reference entry [m, rad, m/s, rad/s]: a new path, a safe stop's
+        braking reference or a governor's stop point exceed it, a paced path's drift does not.
+    state : float
+        Largest ``|x0 - x_predicted|`` entry [m, rad, m/s, rad/s]: the linearization of the
+        first stage is only as good as the prediction (a tilted start's first second is not).
+    disturbance : float
+        Largest change of a ``d_hat`` entry [m/s^2, rad/s^2].
+    """
+
+    time_ns: int
+    reference: float
+    state: float
+    disturbance: float
 
 
 def judge(prepared: Preparation | None, t_ns: int, x_ref_sampled: np.ndarray,
-          obstacle_ids: frozenset, time_tolerance_ns: int, reference_tolerance: float) -> str:
+          obstacle_ids: frozenset, x0: np.ndarray, d_hat: np.ndarray,
+          tolerances: Tolerances) -> str:
     """Why ``prepared`` may not answer the step at ``t_ns``; "" when it may.
 
     Parameters
@@ -62,27 +94,29 @@ def judge(prepared: Preparation | None, t_ns: int, x_ref_sampled: np.ndarray,
         The step's reference at its nodes (before the governor).
     obstacle_ids : frozenset of int
         Ids of the obstacles the step sees.
-    time_tolerance_ns : int
-        Largest ``|t_ns - prepared.t_ns|`` [ns] (real time: the latency compensation's delay
-        varies from step to step; the step is then posed at the prepared instant).
-    reference_tolerance : float
-        Largest change of any reference entry [m, rad, m/s, rad/s]: a new path, a safe stop's
-        braking reference or a governor's stop point exceed it, a paced path's small drift
-        does not.
+    x0 : (10,) array
+        The step's initial state.
+    d_hat : (5,) array
+        The step's disturbance estimate.
+    tolerances : Tolerances
 
     Returns
     -------
     str
-        "" (use it), "none", "time", "obstacles" or "reference".
+        "" (use it), "none", "time", "obstacles", "reference", "state" or "disturbance".
     """
     if prepared is None:
         return "none"
-    if abs(int(t_ns) - prepared.t_ns) > time_tolerance_ns:
+    if abs(int(t_ns) - prepared.t_ns) > tolerances.time_ns:
         return "time"
     if obstacle_ids != prepared.obstacle_ids:
         return "obstacles"
-    x_ref = np.asarray(x_ref_sampled, dtype=float)
-    if x_ref.shape != prepared.x_ref_sampled.shape or not (
-            np.max(np.abs(x_ref - prepared.x_ref_sampled)) <= reference_tolerance):
-        return "reference"
+    for reason, now, then, tol in (
+            ("reference", x_ref_sampled, prepared.x_ref_sampled, tolerances.reference),
+            ("state", x0, prepared.x_predicted, tolerances.state),
+            ("disturbance", d_hat, prepared.d_hat, tolerances.disturbance)):
+        now = np.asarray(now, dtype=float)
+        # a NaN never counts as unchanged
+        if now.shape != then.shape or not np.max(np.abs(now - then)) <= tol:
+            return reason
     return ""

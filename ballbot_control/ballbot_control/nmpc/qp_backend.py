@@ -11,9 +11,10 @@ Plugin settings, and why:
 * ``hpipm``: the structure (``N``, ``nx``, ``nu``, ``ng`` per stage) from the layout; CasADi's
   stand-in for infinity lowered from 1e8 to 1e4 (far above any tilt [rad], torque [N m] or
   slack here): with 1e8 the one-sided rows left hpipm at its iteration limit, with 1e4 it
-  converges in about 7 iterations; ``mode: speed`` (step medians on ``paper_moving``:
-  speed_abs 2.49, speed 2.55, balance 2.79 ms, with the same clearance, tilt and final error
-  to 4 digits). A QP that hpipm fails is solved again by piqp on the same layout from zero
+  converges in about 7 iterations; ``mode`` from ``NmpcConfig.hpipm_mode``, ``speed_abs`` by
+  default (step medians on ``paper_moving``: speed_abs 2.49, speed 2.55, balance 2.79 ms, with
+  the same clearance, tilt and final error to 4 digits; on the current problem the QP is
+  9-25 % faster than with ``speed``, docs/PERFORMANCE.md). A QP that hpipm fails is solved again by piqp on the same layout from zero
   multipliers, and counted (:attr:`QpBackend.backup_solves`, in the node's diagnostics).
 * ``piqp``: quiet, at most 100 iterations. ``osqp``: tight tolerances, polishing, warm
   starts. ``qpoases``: sparse, quiet. Any other plugin: CasADi's defaults.
@@ -30,7 +31,7 @@ STAGE_WISE_PLUGINS = ("hpipm",)
 BACKUP_PLUGIN = "piqp"
 
 
-def plugin_options(plugin: str, structure: dict | None, hpipm_mode: str = "speed") -> dict:
+def plugin_options(plugin: str, structure: dict | None, hpipm_mode: str = "speed_abs") -> dict:
     """Options of CasADi conic ``plugin`` for a layout with ``structure`` (None: unstructured);
     ``hpipm_mode`` is hpipm's preset (``NmpcConfig.hpipm_mode``)."""
     opts: dict = {"error_on_fail": False}
@@ -66,7 +67,7 @@ class QpBackend:
         hpipm's preset (``speed_abs``, ``speed``, ``balance``, ``robust``).
     """
 
-    def __init__(self, plugin: str, layout, hpipm_mode: str = "speed"):
+    def __init__(self, plugin: str, layout, hpipm_mode: str = "speed_abs"):
         self.plugin = plugin
         self.n_g, self.n_w = layout.n_g, layout.n_w
         pattern = {"h": layout.hessian.sparsity(), "a": layout.a_sparsity}
