@@ -13,7 +13,7 @@ import pytest
 
 from ballbot_control.nmpc import cbf
 from ballbot_control.nmpc.controller import Nmpc, NmpcConfig, StateEstimate
-from ballbot_control.nmpc.preparation import Preparation, Tolerances, judge
+from ballbot_control.nmpc.preparation import Preparation, Tolerances, judge, posed_delay
 from ballbot_control.reference.trajectory import from_waypoints
 from ballbot_msgs_py.obstacle_markers import ObstacleEstimate
 from ballbot_sim.dynamics import BallbotModel, N_X
@@ -37,7 +37,7 @@ def test_judge_names_each_reason_and_accepts_matching_inputs():
     assert judge(None, 1_000, x_ref, ids, x0, d, tol) == "none"
     assert judge(prep, 1_000, x_ref, ids, x0, d, tol) == ""
     assert judge(prep, 1_001, x_ref, ids, x0, d, tol) == "time"
-    assert judge(prep, 1_400, x_ref, ids, x0, d, Tolerances(500, 0.01, 0.15, 1.0)) == ""
+    assert judge(prep, 1_400, x_ref, ids, x0, d, Tolerances(500, 0.01, 0.15, 1.0)) == "time"
     assert judge(prep, 1_000, x_ref, frozenset({1}), x0, d, tol) == "obstacles"
     moved = x_ref.copy()
     moved[2, 0] = 0.011
@@ -49,6 +49,17 @@ def test_judge_names_each_reason_and_accepts_matching_inputs():
     assert judge(prep, 1_000, x_ref, ids, np.r_[np.zeros(7), 0.16, 0, 0], d, tol) == "state"
     assert judge(prep, 1_000, x_ref, ids, np.r_[np.zeros(7), 0.14, 0, 0], d, tol) == ""
     assert judge(prep, 1_000, x_ref, ids, x0, np.r_[0, 0, 1.2, 0, 0], tol) == "disturbance"
+
+
+def test_posed_delay_moves_only_a_real_time_step_to_a_nearby_prepared_instant():
+    tol = Tolerances(time_ns=5_000_000, reference=0.01, state=0.15, disturbance=1.0)
+    prep = _prep(t_ns=20_006_000_000)
+    stamp = 20_000_000_000
+    assert posed_delay(prep, stamp, 0.0072, tol) == pytest.approx(0.006, abs=1e-12)
+    assert posed_delay(prep, stamp, 0.0, tol) == 0.0             # lockstep: at the stamp
+    assert posed_delay(prep, stamp, 0.0115, tol) == 0.0115       # 5.5 ms away: its own
+    assert posed_delay(None, stamp, 0.0072, tol) == 0.0072
+    assert posed_delay(_prep(t_ns=stamp - 1), stamp, 0.0072, tol) == 0.0072   # behind
 
 
 def _warm(config=None) -> Nmpc:

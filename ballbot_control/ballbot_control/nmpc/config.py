@@ -155,12 +155,9 @@ class NmpcConfig:
                 f"must be >= 0 m, got {self.stop_distance}")
         require(self.preparation_reference_tolerance >= 0.0, "preparation_reference_tolerance",
                 f"must be >= 0, got {self.preparation_reference_tolerance}")
-        for name in ("preparation_state_tolerance", "preparation_disturbance_tolerance"):
+        for name in ("preparation_state_tolerance", "preparation_disturbance_tolerance",
+                     "preparation_time_tolerance"):
             require(getattr(self, name) >= 0.0, name, f"must be >= 0, got {getattr(self, name)}")
-        require(0.0 <= self.preparation_time_tolerance < self.control_period,
-                "preparation_time_tolerance",
-                f"must be in [0, control_period = {self.control_period}) s, "
-                f"got {self.preparation_time_tolerance}")
         require(self.time_budget is None or self.time_budget >= 0.0, "time_budget",
                 f"must be >= 0 s or null, got {self.time_budget}")
 
@@ -235,7 +232,7 @@ describe(NmpcConfig, {
                                                 "preparation and feedback; beyond it the step "
                                                 "is solved whole", "", "[0, inf)"),
     "preparation_time_tolerance": ParamDoc("largest gap between the prepared instant and a "
-                                           "real-time step's (below control_period)", "s", "[0, inf)"),
+                                           "real-time step's", "s", "[0, inf)"),
     "preparation_state_tolerance": ParamDoc("largest gap [m, rad, m/s, rad/s] between the "
                                             "estimate and the state the QP was prepared at; "
                                             "beyond it the step is solved whole", "", "[0, inf)"),

@@ -54,7 +54,7 @@ import numpy as np
 from ballbot_control.nmpc import cbf
 from ballbot_control.nmpc.config import NmpcConfig
 from ballbot_control.nmpc.fallback import Fallback, discrete_linearization, dlqr
-from ballbot_control.nmpc.preparation import Preparation, Tolerances, judge
+from ballbot_control.nmpc.preparation import Preparation, Tolerances, judge, posed_delay
 from ballbot_control.nmpc.results import NmpcResult, StateEstimate
 from ballbot_control.nmpc.solvers import OcpProblem, make_solver
 from ballbot_control.reference.governor import govern
@@ -234,9 +234,7 @@ class Nmpc:
             self.fallback.count_lqr += 1
             return self._result(u, None, "non-finite estimate", False, 0, 0.0, None, "lqr")
         prep, self._preparation = self._preparation, None
-        if (delay > 0.0 and prep is not None and prep.t_ns > t_ns
-                and abs(t_ns + delay * 1e9 - prep.t_ns) <= cfg.preparation_time_tolerance * 1e9):
-            delay = (prep.t_ns - t_ns) * 1e-9    # pose it at the prepared instant
+        delay = posed_delay(prep, t_ns, delay, self._tolerances)
         if delay > 0.0:
             x0 = self.predict(x0, d_hat, delay)
             t_ns += int(round(delay * 1e9))

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Preparation", "Tolerances", "judge"]
+__all__ = ["Preparation", "Tolerances", "judge", "posed_delay"]
 
 
 @dataclass(frozen=True)
@@ -62,8 +62,9 @@ class Tolerances:
     Attributes
     ----------
     time_ns : int
-        Largest ``|t_ns - prepared.t_ns|`` [ns] (real time: the latency compensation's delay
-        varies from step to step; the step is then posed at the prepared instant).
+        Largest gap [ns] between the instant a real-time step would be posed at and the
+        prepared one, for :func:`posed_delay` to pose it at the prepared one (the latency
+        compensation's delay varies from step to step).
     reference : float
         Largest change of any reference entry [m, rad, m/s, rad/s]: a new path, a safe stop's
         braking reference or a governor's stop point exceed it, a paced path's drift does not.
@@ -89,7 +90,7 @@ def judge(prepared: Preparation | None, t_ns: int, x_ref_sampled: np.ndarray,
     ----------
     prepared : Preparation or None
     t_ns : int
-        The instant the step would be posed at [ns].
+        The instant the step is posed at [ns] (after :func:`posed_delay`).
     x_ref_sampled : (N+1, 10) array
         The step's reference at its nodes (before the governor).
     obstacle_ids : frozenset of int
@@ -107,7 +108,7 @@ def judge(prepared: Preparation | None, t_ns: int, x_ref_sampled: np.ndarray,
     """
     if prepared is None:
         return "none"
-    if abs(int(t_ns) - prepared.t_ns) > tolerances.time_ns:
+    if int(t_ns) != prepared.t_ns:
         return "time"
     if obstacle_ids != prepared.obstacle_ids:
         return "obstacles"
@@ -120,3 +121,16 @@ def judge(prepared: Preparation | None, t_ns: int, x_ref_sampled: np.ndarray,
         if now.shape != then.shape or not np.max(np.abs(now - then)) <= tol:
             return reason
     return ""
+
+
+def posed_delay(prepared: Preparation | None, stamp_ns: int, delay: float,
+                tolerances: Tolerances) -> float:
+    """The latency-compensation delay [s] for an estimate stamped ``stamp_ns``: the one that
+    poses the step at the prepared instant when that lies ahead of the stamp and within
+    ``tolerances.time_ns`` of ``stamp + delay``, else ``delay`` itself. Only a real-time step
+    (``delay > 0``) is moved; a lockstep step is posed at its stamp."""
+    if delay <= 0.0 or prepared is None or prepared.t_ns <= stamp_ns:
+        return delay
+    if abs(stamp_ns + delay * 1e9 - prepared.t_ns) > tolerances.time_ns:
+        return delay
+    return (prepared.t_ns - stamp_ns) * 1e-9
