@@ -153,10 +153,8 @@ class NmpcConfig:
                 f"must be >= 0 s, got {self.disturbance_filter}")
         require(self.stop_distance >= 0.0, "stop_distance",
                 f"must be >= 0 m, got {self.stop_distance}")
-        require(self.preparation_reference_tolerance >= 0.0, "preparation_reference_tolerance",
-                f"must be >= 0, got {self.preparation_reference_tolerance}")
-        for name in ("preparation_state_tolerance", "preparation_disturbance_tolerance",
-                     "preparation_time_tolerance"):
+        for name in ("preparation_reference_tolerance", "preparation_state_tolerance",
+                     "preparation_disturbance_tolerance", "preparation_time_tolerance"):
             require(getattr(self, name) >= 0.0, name, f"must be >= 0, got {getattr(self, name)}")
         require(self.time_budget is None or self.time_budget >= 0.0, "time_budget",
                 f"must be >= 0 s or null, got {self.time_budget}")

@@ -54,7 +54,8 @@ import numpy as np
 from ballbot_control.nmpc import cbf
 from ballbot_control.nmpc.config import NmpcConfig
 from ballbot_control.nmpc.fallback import Fallback, discrete_linearization, dlqr
-from ballbot_control.nmpc.preparation import Preparation, Tolerances, judge, posed_delay
+from ballbot_control.nmpc.preparation import (REFUSALS, Preparation, Tolerances, judge,
+                                               posed_delay)
 from ballbot_control.nmpc.results import NmpcResult, StateEstimate
 from ballbot_control.nmpc.solvers import OcpProblem, make_solver
 from ballbot_control.reference.governor import govern
@@ -102,8 +103,7 @@ class Nmpc:
         self._preparation: Preparation | None = None
         #: steps answered by a prepared QP ("used") and why the others were not (see
         #: :func:`~ballbot_control.nmpc.preparation.judge`; "none": nothing was prepared)
-        self.preparation_counts = dict.fromkeys(("used", "none", "time", "obstacles",
-                                                 "reference", "state", "disturbance"), 0)
+        self.preparation_counts = dict.fromkeys(("used", *REFUSALS), 0)
         self._tolerances = Tolerances(int(round(cfg.preparation_time_tolerance * 1e9)),
                                       cfg.preparation_reference_tolerance,
                                       cfg.preparation_state_tolerance,
@@ -238,8 +238,7 @@ class Nmpc:
         if delay > 0.0:
             x0 = self.predict(x0, d_hat, delay)
             t_ns += int(round(delay * 1e9))
-        times = t_ns * 1e-9 + pr.node_times
-        x_ref = np.asarray(reference.sample(times), dtype=float).reshape(pr.n + 1, N_X)
+        x_ref = self._sample(reference, t_ns)
         verdict = "none"
         if prep is not None:
             verdict = judge(prep, t_ns, x_ref, frozenset(int(o.id) for o in obstacles), x0,
@@ -254,12 +253,7 @@ class Nmpc:
                 w, ok, status, iters = None, False, f"solver error: {exc}"[:200], 0
         else:
             prep = None
-            arrays = cbf.obstacle_arrays(obstacles, t_ns)
-            blocked = 0
-            if cfg.use_reference_governor and arrays[0].shape[0]:
-                x_ref, blocked = self._govern(reference, x_ref, x0, arrays)
-            rel = self._relevant(x0, arrays)
-            p = pr.pack(x0, d_hat, x_ref, rel.slots if self.n_slots else np.zeros(0))
+            p, rel, blocked, _ = self._pose(t_ns, x0, d_hat, reference, x_ref, obstacles)
             w0, first = self._initial_guess(x0, t_ns)
             try:
                 w, ok, status, iters = self.solver.solve(w0, p, first)
@@ -308,22 +302,36 @@ class Nmpc:
         x_pred = w0[pr.ix[0]]
         if not np.all(np.isfinite(w0)):
             return False
-        times = t_ns * 1e-9 + pr.node_times
-        x_ref_sampled = np.asarray(reference.sample(times), dtype=float).reshape(pr.n + 1, N_X)
-        arrays = cbf.obstacle_arrays(obstacles, t_ns)
-        x_ref, blocked = x_ref_sampled, 0
-        if cfg.use_reference_governor and arrays[0].shape[0]:
-            x_ref, blocked = self._govern(reference, x_ref_sampled, x_pred, arrays)
-        rel = self._relevant(x_pred, arrays)
-        p = pr.pack(x_pred, self._d_filtered, x_ref, rel.slots if self.n_slots else np.zeros(0))
+        x_ref_sampled = self._sample(reference, t_ns)
+        p, rel, blocked, ids = self._pose(t_ns, x_pred, self._d_filtered, reference,
+                                          x_ref_sampled, obstacles)
         try:
             self.solver.prepare(w0, p)
         except RuntimeError:
             return False
-        self._preparation = Preparation(t_ns, x_ref_sampled, frozenset(int(i) for i in arrays[3]),
+        self._preparation = Preparation(t_ns, x_ref_sampled, frozenset(int(i) for i in ids),
                                         rel, blocked, time.perf_counter() - t0, x_pred.copy(),
                                         self._d_filtered.copy())
         return True
+
+    def _sample(self, reference, t_ns: int) -> np.ndarray:
+        """The reference (N+1, 10) at the nodes of a problem posed at ``t_ns``."""
+        pr = self.problem
+        times = t_ns * 1e-9 + pr.node_times
+        return np.asarray(reference.sample(times), dtype=float).reshape(pr.n + 1, N_X)
+
+    def _pose(self, t_ns, x0, d_hat, reference, x_ref, obstacles):
+        """The problem's parameters at ``t_ns`` from the state ``x0`` (10,), ``d_hat`` (5,) and
+        the sampled reference ``x_ref`` (left unchanged): ``(p, relevant, blocked, ids)``, with
+        the obstacles predicted to ``t_ns``, the governor and the relevance filter run at
+        ``x0``, and ``ids`` the ids of every obstacle seen."""
+        arrays = cbf.obstacle_arrays(obstacles, t_ns)
+        blocked = 0
+        if self.config.use_reference_governor and arrays[0].shape[0]:
+            x_ref, blocked = self._govern(reference, x_ref, x0, arrays)
+        rel = self._relevant(x0, arrays)
+        p = self.problem.pack(x0, d_hat, x_ref, rel.slots if self.n_slots else np.zeros(0))
+        return p, rel, blocked, arrays[3]
 
     def _plausible(self, w: np.ndarray) -> bool:
         """Whether the solution ``w`` is a plan at all (see :data:`PLAN_TILT_SANITY`)."""

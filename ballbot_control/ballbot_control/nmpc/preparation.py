@@ -18,7 +18,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Preparation", "Tolerances", "judge", "posed_delay"]
+__all__ = ["REFUSALS", "Preparation", "Tolerances", "judge", "posed_delay"]
+
+#: every reason :func:`judge` gives for refusing a prepared QP
+REFUSALS = ("none", "time", "obstacles", "reference", "state", "disturbance")
 
 
 @dataclass(frozen=True)

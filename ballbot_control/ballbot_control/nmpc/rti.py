@@ -362,9 +362,10 @@ class RtiSolver:
         x0 = np.asarray(x0, dtype=float).reshape(N_X)
         dx0 = x0 - w0[self.problem.ix[0]]
         first_qp = self.buffered.feedback(self.layout.fixed_x0, dx0)
-        p = p.copy()
-        p[0:N_X] = x0                  # the later iterations fix x_0 at the real state
-        self.buffered.set_parameters(p)
+        if self.iterations > 1:        # the later iterations fix x_0 at the real state
+            p = p.copy()
+            p[0:N_X] = x0
+            self.buffered.set_parameters(p)
         return self._iterate(w0, p, self.iterations, False, first_qp)
 
     def _iterate(self, w, p, iters, first, first_qp):
