@@ -11,10 +11,11 @@ robot radius included, stays at or above ``shield_margin`` throughout.
 
 1. a safe NMPC command goes out (and any latched backup is released);
 2. otherwise the backup: the LQR towards the hold point latched at the first refusal, if its own
-   rollout from the current state is safe, or at least keeps a larger gap than the NMPC's;
-3. otherwise the NMPC command after all: when braking now collides at least as deeply as
-   braking one period later (a mover coming at a robot that would stop in its way), the step
-   the NMPC plans away is the better bet.
+   rollout from the current state is safe, or if the NMPC command's rollout hits a *static*
+   obstacle and the backup's keeps more room from the static ones (a robot at rest is never
+   hit by a static obstacle, so braking is the sure way out from them);
+3. otherwise the NMPC command after all: when braking collides with a mover coming at a robot
+   that would stop in its way, the step the NMPC plans away is the better bet.
 
 Why (docs/SAFETY.md): the remaining collisions of the standard campaign were single steps of
 the one-iteration plan whipping the ball towards a barrier it already touched (tilted_start_033:
@@ -74,15 +75,24 @@ def rollout_function(model, k_lqr: np.ndarray, period: float, steps: int,
                            ["x0", "u0", "d", "hold", "latch"], ["positions"])
 
 
-def smallest_gap(positions: np.ndarray, times: np.ndarray, centres: np.ndarray,
-                 velocities: np.ndarray, radii: np.ndarray, robot_radius: float) -> float:
-    """Smallest surface gap [m] of ball positions (K, 2) at ``times`` (K,) [s] to obstacles
-    (centres (M, 2) at t = 0, velocities (M, 2), radii (M,)); inf without obstacles."""
-    if centres.shape[0] == 0:
-        return float("inf")
+#: m/s; an obstacle slower than this is static: a robot at rest is never hit by it
+STATIC_SPEED = 1e-3
+
+
+def obstacle_gaps(positions: np.ndarray, times: np.ndarray, centres: np.ndarray,
+                  velocities: np.ndarray, radii: np.ndarray, robot_radius: float) -> np.ndarray:
+    """Each obstacle's smallest surface gap (M,) [m] to the ball positions (K, 2) at ``times``
+    (K,) [s] (centres (M, 2) at t = 0, velocities (M, 2), radii (M,))."""
     c = centres[None] + velocities[None] * times[:, None, None]
     gap = np.hypot(positions[:, None, 0] - c[..., 0], positions[:, None, 1] - c[..., 1])
-    return float((gap - radii[None] - robot_radius).min())
+    return (gap - radii[None] - robot_radius).min(axis=0)
+
+
+class Gaps(NamedTuple):
+    """A rollout's smallest surface gap to all obstacles and to the static ones [m]."""
+
+    all: float
+    static: float
 
 
 class BackupShield:
@@ -118,15 +128,22 @@ class BackupShield:
         self.hold: np.ndarray | None = None
         self.counts = dict(nmpc=0, backup=0, unsafe=0)
 
-    def predicted_gap(self, x0, u0, d_hat, obstacles, robot_radius: float,
-                      hold: np.ndarray | None = None) -> float:
-        """Smallest surface gap [m] after ``u0`` for one period then braking (towards ``hold``,
+    def predicted_gaps(self, x0, u0, d_hat, obstacles, robot_radius: float,
+                       hold: np.ndarray | None = None) -> Gaps:
+        """Smallest surface gaps [m] after ``u0`` for one period then braking (towards ``hold``,
         or towards the point reached when ``hold`` is None). ``obstacles`` are (centres at the
         estimate's instant (M, 2), velocities (M, 2), radii (M,))."""
         latch = 1.0 if hold is None else 0.0
         positions = np.asarray(self._rollout(x0, u0, d_hat, np.zeros(N_X) if hold is None
                                              else hold, latch)).T
-        return smallest_gap(positions, self.times, *obstacles, robot_radius)
+        centres, velocities, radii = obstacles
+        if not np.all(np.isfinite(positions)):
+            return Gaps(-np.inf, -np.inf)      # the braking itself diverged: no way out
+        if centres.shape[0] == 0:
+            return Gaps(np.inf, np.inf)
+        gaps = obstacle_gaps(positions, self.times, centres, velocities, radii, robot_radius)
+        static = np.hypot(velocities[:, 0], velocities[:, 1]) < STATIC_SPEED
+        return Gaps(float(gaps.min()), float(gaps[static].min()) if static.any() else np.inf)
 
     def backup(self, x0) -> np.ndarray:
         """The LQR torque (3,) towards the latched hold point."""
@@ -137,23 +154,26 @@ class BackupShield:
         """The torque (3,) to send at the estimate ``x0`` (10,) for the NMPC's ``u_nmpc``.
 
         ``d_hat`` (5,) acts over the first period only; ``obstacles`` as in
-        :meth:`predicted_gap`.
+        :meth:`predicted_gaps`.
         """
         x0 = np.asarray(x0, dtype=float).reshape(N_X)
-        gap = self.predicted_gap(x0, u_nmpc, d_hat, obstacles, robot_radius)
-        if gap >= self.margin:
+        nmpc = self.predicted_gaps(x0, u_nmpc, d_hat, obstacles, robot_radius)
+        if nmpc.all >= self.margin:
             self.hold = None
             self.counts["nmpc"] += 1
-            return ShieldVerdict(np.asarray(u_nmpc, dtype=float), "nmpc", gap)
+            return ShieldVerdict(np.asarray(u_nmpc, dtype=float), "nmpc", nmpc.all)
         if self.hold is None:
             self.hold = np.zeros(N_X)
             self.hold[0:2] = x0[0:2]
             self.hold[4] = x0[4]
         u_backup = self.backup(x0)
-        backup_gap = self.predicted_gap(x0, u_backup, d_hat, obstacles, robot_radius, self.hold)
-        if backup_gap >= self.margin or backup_gap > gap:
+        backup = self.predicted_gaps(x0, u_backup, d_hat, obstacles, robot_radius, self.hold)
+        # braking is a sure way out from static obstacles only: so against them braking now
+        # wins when it keeps more room than braking one period later
+        if backup.all >= self.margin or (nmpc.static < self.margin
+                                         and backup.static > nmpc.static):
             self.counts["backup"] += 1
-            return ShieldVerdict(u_backup, "backup", gap)
+            return ShieldVerdict(u_backup, "backup", nmpc.all)
         self.hold = None
         self.counts["unsafe"] += 1
-        return ShieldVerdict(np.asarray(u_nmpc, dtype=float), "unsafe", gap)
+        return ShieldVerdict(np.asarray(u_nmpc, dtype=float), "unsafe", nmpc.all)
