@@ -95,12 +95,6 @@ class NmpcConfig:
     #: a stop point stop_distance [m] outside the obstacle's safety radius
     use_reference_governor: bool = True
     stop_distance: float = 0.1
-    #: the backup shield (nmpc/shield.py): a command goes out only if braking after it keeps
-    #: shield_margin [m] of surface gap to every obstacle over shield_horizon [s]; otherwise
-    #: the robot brakes to a latched point, if that braking is clear
-    shield: bool = False
-    shield_horizon: float = 1.5
-    shield_margin: float = 0.01
     #: s; the ESO's d_hat acts on stage k with weight exp(-k step / disturbance_decay) (0: held
     #: over the whole horizon)
     disturbance_decay: float = 0.05
@@ -159,10 +153,6 @@ class NmpcConfig:
                 f"must be >= 0 s, got {self.disturbance_filter}")
         require(self.stop_distance >= 0.0, "stop_distance",
                 f"must be >= 0 m, got {self.stop_distance}")
-        require(self.shield_horizon > 0.0, "shield_horizon",
-                f"must be > 0 s, got {self.shield_horizon}")
-        require(self.shield_margin >= 0.0, "shield_margin",
-                f"must be >= 0 m, got {self.shield_margin}")
         for name in ("preparation_reference_tolerance", "preparation_state_tolerance",
                      "preparation_disturbance_tolerance", "preparation_time_tolerance"):
             require(getattr(self, name) >= 0.0, name, f"must be >= 0, got {getattr(self, name)}")
@@ -266,11 +256,6 @@ describe(NmpcConfig, {
                                        "of it (reference/governor.py)"),
     "stop_distance": ParamDoc("distance of the governor's stop point outside the obstacle's "
                               "safety radius", "m", "[0, inf)"),
-    "shield": ParamDoc("check each command by braking after it on the model (against every "
-                       "obstacle) and brake instead when that collides (nmpc/shield.py)"),
-    "shield_horizon": ParamDoc("how long the shield's braking is rolled out", "s", "(0, inf)"),
-    "shield_margin": ParamDoc("smallest surface gap, robot radius included, of a safe braking "
-                              "rollout", "m", "[0, inf)"),
     "disturbance_decay": ParamDoc("time constant of d_hat's weight over the horizon; 0 holds it",
                                   "s", "[0, inf)"),
     "disturbance_filter": ParamDoc("time constant of the low-pass on d_hat between control steps; "

@@ -57,7 +57,6 @@ from ballbot_control.nmpc.fallback import Fallback, discrete_linearization, dlqr
 from ballbot_control.nmpc.preparation import (REFUSALS, Preparation, Tolerances, judge,
                                                posed_delay)
 from ballbot_control.nmpc.results import NmpcResult, StateEstimate
-from ballbot_control.nmpc.shield import BackupShield
 from ballbot_control.nmpc.solvers import OcpProblem, make_solver
 from ballbot_control.reference.governor import govern
 from ballbot_sim.dynamics import N_Q, N_U, N_X
@@ -95,9 +94,6 @@ class Nmpc:
         self.problem = OcpProblem(model, cfg, self.terminal_weight, self.n_slots)
         self.solver = make_solver(self.problem, cfg)
         self.fallback = Fallback(k_fb, self.problem.node_times, cfg.torque_limit)
-        self.shield = (BackupShield(model, k_fb, cfg.control_period, cfg.shield_horizon,
-                                    cfg.torque_limit, cfg.shield_margin, cfg.compile)
-                       if cfg.shield else None)
         self._w: np.ndarray | None = None
         self._w_t_ns = 0
         self.steps = 0
@@ -277,13 +273,8 @@ class Nmpc:
         if ok and not late:
             inputs = pr.inputs(w)
             self.fallback.accept(inputs, t_ns)
-            u, verdict = self.fallback.clip(inputs[0]), None
-            if self.shield is not None:
-                verdict = self.shield.gate(x0, u, d_hat, cbf.obstacle_arrays(obstacles, t_ns)[:3],
-                                           cfg.robot_radius)
-                u = verdict.u
-            return self._result(u, w, status, True, iters, solve_time, rel, "none", blocked,
-                                prep, verdict)
+            return self._result(self.fallback.clip(inputs[0]), w, status, True, iters,
+                                solve_time, rel, "none", blocked, prep)
         u, kind = self.fallback.command(x0, t_ns)   # a failed solve keeps the old warm start
         return self._result(u, w if ok else None, status + (" (late)" if late else ""), False,
                             iters, solve_time, rel, kind, blocked, prep)
@@ -385,8 +376,7 @@ class Nmpc:
                                    cfg.reach_speed, cfg.relevance_margin, cfg.mover_margin)
 
     def _result(self, u, w, status, success, iters, solve_time, rel, kind,
-                blocked: int = 0, prep: Preparation | None = None,
-                verdict=None) -> NmpcResult:
+                blocked: int = 0, prep: Preparation | None = None) -> NmpcResult:
         pr = self.problem
         if w is None:
             states = np.full((pr.n + 1, N_X), np.nan)
@@ -408,6 +398,4 @@ class Nmpc:
             slack_max=slack, min_h=min_h, active_obstacles=rel.count if rel else 0,
             fallback=kind, fallback_count=self.fallback.count,
             obstacle_ids=tuple(rel.ids) if rel else (), reference_blocked=int(blocked),
-            prepared=prep is not None, prepare_time=prep.prepare_time if prep else 0.0,
-            shield=verdict.kind if verdict else "off",
-            shield_gap=verdict.gap if verdict else math.inf)
+            prepared=prep is not None, prepare_time=prep.prepare_time if prep else 0.0)

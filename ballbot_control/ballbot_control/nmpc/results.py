@@ -65,11 +65,6 @@ class NmpcResult:
         is then the feedback phase alone.
     prepare_time : float
         Wall time of that preparation [s] (0 without one).
-    shield : str
-        The backup shield's choice (:mod:`~ballbot_control.nmpc.shield`): "nmpc", "backup",
-        "unsafe", or "off" (disabled, or no NMPC command to check).
-    shield_gap : float
-        The smallest surface gap of the NMPC command's braking rollout [m] (inf: not checked).
     """
 
     u: np.ndarray
@@ -88,5 +83,3 @@ class NmpcResult:
     reference_blocked: int = 0
     prepared: bool = False
     prepare_time: float = 0.0
-    shield: str = "off"
-    shield_gap: float = float("inf")
