@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from ballbot_control.reference.governor import govern
 from ballbot_control.reference.trajectory import from_waypoints
@@ -60,3 +61,52 @@ def test_no_obstacles_no_change():
                  np.zeros(0), 0.1)
     assert out.blocked == 0
     np.testing.assert_array_equal(out.x_ref, x_ref)
+
+
+# a wall of two discs: bodies (radius 0.2 + robot 0.15) overlap, free gap 0.1 m < 0.3 m robot
+WALL = np.array([[1.0, -0.25], [1.0, 0.25]])
+WALL_BODIES = np.array([0.35, 0.35])
+WALL_HOLDS = WALL_BODIES + 0.04
+
+
+def test_a_path_through_a_gap_too_narrow_for_the_robot_stops_in_front_of_it():
+    x_ref = _ref(1.5)                                   # 0.75 .. 1.25 m, through the gap at 1 m
+    out = govern(x_ref, TIMES, (2.0, 0.0), (0.6, 0.0), WALL, np.zeros((2, 2)), WALL_HOLDS, 0.1,
+                 bodies=WALL_BODIES)
+    crossed = x_ref[:, 0] >= 1.0                        # the samples at and beyond the gap
+    first = int(np.flatnonzero(crossed)[0])
+    assert 0 < first and out.blocked == x_ref.shape[0] - first >= 5
+    stop = out.x_ref[first:, 0:2]
+    np.testing.assert_allclose(stop, np.tile(stop[0], (stop.shape[0], 1)))
+    # on the robot's side, clear of both safety radii plus the stop distance, at rest
+    assert stop[0, 0] < 1.0 and abs(stop[0, 1]) < 1e-12
+    assert np.hypot(*(stop[0] - WALL).T).min() == pytest.approx(0.49)
+    assert np.all(out.x_ref[first:, 5:] == 0.0)
+    np.testing.assert_array_equal(out.x_ref[:first], x_ref[:first])
+
+
+def test_a_gap_the_robot_fits_through_is_left_alone():
+    wide = np.array([[1.0, -0.45], [1.0, 0.45]])        # bodies 0.7 apart < 0.9: a 0.2 m margin
+    x_ref = _ref(1.0)
+    out = govern(x_ref, TIMES, (2.0, 0.0), (0.4, 0.0), wide, np.zeros((2, 2)), WALL_HOLDS, 0.1,
+                 bodies=WALL_BODIES)
+    np.testing.assert_array_equal(out.x_ref, x_ref)
+    # and a path past the end of a closed wall is not judged a crossing
+    side = _ref(1.0, waypoints=((0.0, 0.8), (2.0, 0.8)))
+    out = govern(side, TIMES, (2.0, 0.8), (0.4, 0.8), WALL, np.zeros((2, 2)), WALL_HOLDS, 0.1,
+                 bodies=WALL_BODIES)
+    np.testing.assert_array_equal(out.x_ref, side)
+
+
+def test_a_closed_gap_that_opens_releases_the_path():
+    # the upper disc moves away at 1 m/s: the gap is closed for the first samples only, and
+    # by the time the path reaches x = 1 m (0.5 s) the pair is 1.0 m apart
+    x_ref = _ref(1.5)
+    velocities = np.array([[0.0, 0.0], [0.0, 1.0]])
+    out = govern(x_ref, TIMES, (2.0, 0.0), (0.6, 0.0), WALL, velocities, WALL_HOLDS, 0.1,
+                 bodies=WALL_BODIES)
+    assert out.blocked == 0
+    np.testing.assert_array_equal(out.x_ref, x_ref)
+    held = govern(x_ref, TIMES, (2.0, 0.0), (0.6, 0.0), WALL, np.zeros((2, 2)), WALL_HOLDS, 0.1,
+                  bodies=WALL_BODIES)
+    assert held.blocked > 0

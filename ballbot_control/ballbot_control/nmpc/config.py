@@ -95,6 +95,9 @@ class NmpcConfig:
     #: a stop point stop_distance [m] outside the obstacle's safety radius
     use_reference_governor: bool = True
     stop_distance: float = 0.1
+    #: the governor also stops the robot in front of a gap too narrow for its body, when the
+    #: reference runs through it (reference/governor.py)
+    closed_gaps: bool = False
     #: s; the ESO's d_hat acts on stage k with weight exp(-k step / disturbance_decay) (0: held
     #: over the whole horizon)
     disturbance_decay: float = 0.05
@@ -254,6 +257,9 @@ describe(NmpcConfig, {
                                       "(0, inf)"),
     "use_reference_governor": ParamDoc("a goal inside an obstacle becomes a stop point in front "
                                        "of it (reference/governor.py)"),
+    "closed_gaps": ParamDoc("the governor also stops in front of a gap between two obstacles "
+                            "too narrow for the robot's body, when the reference runs through "
+                            "it"),
     "stop_distance": ParamDoc("distance of the governor's stop point outside the obstacle's "
                               "safety radius", "m", "[0, inf)"),
     "disturbance_decay": ParamDoc("time constant of d_hat's weight over the horizon; 0 holds it",

@@ -362,7 +362,8 @@ class Nmpc:
                 if end is not None else x_ref[-1, 0:2])
         c, v, r, _ = arrays
         out = govern(x_ref, pr.node_times, goal, x0[0:2], c, v,
-                     r + cfg.robot_radius + cfg.safety_margin, cfg.stop_distance)
+                     r + cfg.robot_radius + cfg.safety_margin, cfg.stop_distance,
+                     r + cfg.robot_radius if cfg.closed_gaps else None)
         return out.x_ref, out.blocked
 
     def _relevant(self, x0, arrays) -> cbf.Relevant:

@@ -10,6 +10,14 @@ obstacle leaves the goal (a mover), the samples are no longer replaced and the r
 
 A stretch of the reference through an obstacle whose goal lies outside it is left alone: the
 CBF goes around it (the paper's scenarios run their reference through both static discs).
+
+A stretch through a *closed gap* is not: two obstacles whose bodies, each grown by the robot's
+radius, overlap leave no passage between them, and a path between their centres wedges the
+robot there (measured, docs/SAFETY.md: mix_013, a 0.10 m gap for a 0.30 m robot, pressed
+into for 5 s until a whip hit a disc). From the first sample whose path crosses the segment
+joining such a pair's centres, every sample becomes a stop point in front of that gap, clear
+of both safety radii by ``stop_distance``, at rest. When the pair opens (movers), the
+reference resumes.
 """
 
 from __future__ import annotations
@@ -39,8 +47,62 @@ class Governed(NamedTuple):
     obstacle: int
 
 
+def _crossing(a, b, c, d) -> float | None:
+    """Where segment ``a -> b`` crosses segment ``c -> d``: the fraction along ``c -> d``, or
+    None (parallel or apart)."""
+    r, s = b - a, d - c
+    den = r[0] * s[1] - r[1] * s[0]
+    if abs(den) < 1e-12:
+        return None
+    q = c - a
+    t = (q[0] * s[1] - q[1] * s[0]) / den          # along a -> b
+    u = (q[0] * r[1] - q[1] * r[0]) / den          # along c -> d
+    if 0.0 <= t <= 1.0 and 0.0 <= u <= 1.0:
+        return float(u)
+    return None
+
+
+def closed_gap_stop(points, centres, bodies, holds, robot_position):
+    """The first crossing of the path ``robot_position -> points[0] -> ...`` (each point (K, 2)
+    with its own obstacle positions ``centres`` (K, M, 2)) with a closed gap.
+
+    A gap between obstacles ``i`` and ``j`` is closed when ``|c_i - c_j| < bodies_i +
+    bodies_j`` (``bodies``: obstacle radius + robot radius). Returns ``(k, i, j, stop)``: the
+    first sample whose segment crosses, the pair, and the stop point on the robot's side of the
+    gap at distance ``holds`` or more from both centres; None when the path crosses none.
+    """
+    if centres.shape[1] < 2:
+        return None
+    path = np.vstack([np.asarray(robot_position, dtype=float).reshape(1, 2), points])
+    reach = float(np.max(np.hypot(*np.diff(path, axis=0).T), initial=0.0)) + 2 * bodies.max()
+    prev = path[0]
+    for k in range(points.shape[0]):
+        c = centres[k]
+        # only obstacles near this segment can close a gap it crosses
+        near = np.flatnonzero(np.hypot(*(c - points[k]).T) < reach)
+        if near.size >= 2:
+            d = np.hypot(*(c[near, None, :] - c[None, near, :]).transpose(2, 0, 1))
+            closed = np.argwhere(np.triu(d < bodies[near, None] + bodies[None, near], 1))
+            for a, b in closed:
+                i, j = int(near[a]), int(near[b])
+                axis = c[j] - c[i]
+                u = _crossing(prev, points[k], c[i], c[j])
+                if u is None:
+                    continue
+                cross = c[i] + u * axis
+                normal = np.array([-axis[1], axis[0]]) / np.hypot(*axis)
+                if normal @ (path[0] - cross) < 0.0:
+                    normal = -normal
+                # out along the normal until clear of both safety radii
+                out = max(np.sqrt(max(h * h - float(np.sum((cross - cc) ** 2)), 0.0))
+                          for h, cc in ((holds[i], c[i]), (holds[j], c[j])))
+                return k, i, j, cross + out * normal
+        prev = points[k]
+    return None
+
+
 def govern(x_ref, times, goal, robot_position, centres, velocities, radii,
-           stop_distance: float) -> Governed:
+           stop_distance: float, bodies=None) -> Governed:
     """Move the reference samples that an obstacle on the goal makes unreachable.
 
     Sample ``k`` (position ``p_k`` at ``times[k]``) is blocked by obstacle ``i`` when both
@@ -65,6 +127,9 @@ def govern(x_ref, times, goal, robot_position, centres, velocities, radii,
         Safety radii (obstacle + robot + margin) [m].
     stop_distance : float
         Extra distance [m] from the safety radius at which the robot is held.
+    bodies : (M,) array, optional
+        Obstacle radius plus robot radius [m]: two obstacles closer than the sum of theirs close
+        the gap between them (see the module docstring). None: gaps are not judged.
     """
     out = np.array(x_ref, dtype=float, copy=True)
     c = np.asarray(centres, dtype=float).reshape(-1, 2)
@@ -90,4 +155,12 @@ def govern(x_ref, times, goal, robot_position, centres, velocities, radii,
         out[k, 0:2] = oc[k, i] + hold[i] * direction
         out[k, N_Q:] = 0.0
         last = i
+    if bodies is not None:
+        gap = closed_gap_stop(out[:, 0:2], oc, np.asarray(bodies, dtype=float).reshape(-1),
+                              hold, p)
+        if gap is not None:
+            k, i, _, stop = gap
+            out[k:, 0:2] = stop
+            out[k:, N_Q:] = 0.0
+            return Governed(out, int(rows.size) + out.shape[0] - k, i)
     return Governed(out, int(rows.size), last)
