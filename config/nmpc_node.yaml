@@ -41,6 +41,7 @@ nmpc_node:
       body_rate_limit: 5.0      # rad/s, |tilt rates| and |yaw rate| over the horizon (soft rows; 0: none; docs/SAFETY.md)
       use_reference_governor: true  # a goal inside an obstacle becomes a stop point before it
       stop_distance: 0.1        # m outside the obstacle's safety radius (the governor's stop point)
+      closed_gaps: true         # also stop before a gap too narrow for the robot's body on the path
       disturbance_decay: 0.05   # s; d_hat's weight exp(-t / this) over the horizon (0: held; docs/SAFETY.md)
       disturbance_filter: 0.05  # s; low-pass of d_hat between control steps (0: raw; docs/SAFETY.md)
       preparation: true         # prepare each QP one period ahead; the estimate waits for the QP alone (docs/PERFORMANCE.md)

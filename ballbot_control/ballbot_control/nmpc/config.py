@@ -96,8 +96,9 @@ class NmpcConfig:
     use_reference_governor: bool = True
     stop_distance: float = 0.1
     #: the governor also stops the robot in front of a gap too narrow for its body, when the
-    #: reference runs through it (reference/governor.py)
-    closed_gaps: bool = False
+    #: reference runs through it (reference/governor.py): on the safety screen 3 collisions and
+    #: 1 run above 1 m/s of 320, against 5 and 3 without (docs/SAFETY.md)
+    closed_gaps: bool = True
     #: s; the ESO's d_hat acts on stage k with weight exp(-k step / disturbance_decay) (0: held
     #: over the whole horizon)
     disturbance_decay: float = 0.05
