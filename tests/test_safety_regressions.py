@@ -12,7 +12,9 @@ not from the controller's own figures:
   worst corner of the +-20 % box measured, ``config/params/plant_mismatch_box_corner.yaml``);
 * a squeeze from the standard campaign (``safety_squeeze.yaml``, its plant off the model);
 * blocked goal: the robot stops within 0.3 m of the blocking disc's boundary, its speed is below
-  0.05 m/s from 3 s after it got there to the end, and it does not orbit the disc.
+  0.05 m/s from 3 s after it got there to the end, and it does not orbit the disc;
+* a wedge from the standard campaign (``safety_wedge.yaml``, its plant off the model): the path
+  runs through gaps too narrow for the robot's body, and the robot stops in front of them.
 
 The causes each scenario reproduces are in docs/SAFETY.md.
 """
@@ -35,6 +37,7 @@ SCENARIOS = REPO / "config" / "scenarios"
 MISMATCH = REPO / "config" / "params" / "plant_mismatch_10.yaml"
 MISMATCH_BOX_CORNER = REPO / "config" / "params" / "plant_mismatch_box_corner.yaml"
 SQUEEZE_PLANT = REPO / "config" / "params" / "plant_squeeze.yaml"
+WEDGE_PLANT = REPO / "config" / "params" / "plant_wedge.yaml"
 SPEED_LIMIT = 1.0          # m/s, NmpcConfig.speed_limit's default (no tolerance: docs/SAFETY.md)
 TILT_LIMIT_DEG = 20.0
 
@@ -98,6 +101,19 @@ def test_squeeze_between_two_movers_and_a_static_stays_clear(tmp_path):
     _assert_safe(scenario, t, q, qd, scenario.duration)
     goal = np.asarray(scenario.reference.waypoints[-1])
     assert np.hypot(*(q[-1, 0:2] - goal)) <= 0.15        # and it gets through
+
+
+def test_wedge_into_a_gap_too_narrow_for_the_body_stops_in_front(tmp_path):
+    # a campaign run (mix 13): the path crosses a cluster of three static discs whose gaps
+    # (0.10-0.20 m) are narrower than the 0.30 m body. Without the governor's closed-gap rule the
+    # robot pressed into the 0.10 m gap for 5 s and a whip hit a disc (-0.048 m, docs/SAFETY.md)
+    scenario, t, q, qd = _run(tmp_path, "safety_wedge", "--params", str(WEDGE_PLANT))
+    _assert_safe(scenario, t, q, qd, scenario.duration)
+    cluster = _clearances(scenario, t, q)[:, 0:3]
+    # it stays in front of the cluster: within 0.3 m of a disc at the end, never through it
+    assert cluster[-1].min() <= 0.3, f"{cluster[-1].min():.3f} m from the cluster at the end"
+    goal = np.asarray(scenario.reference.waypoints[-1])
+    assert np.hypot(*(q[:, 0:2] - goal).T).min() > 1.0
 
 
 def test_paper_moving_under_10_percent_plant_mismatch_stays_clear(tmp_path):
