@@ -110,3 +110,21 @@ def test_a_closed_gap_that_opens_releases_the_path():
     held = govern(x_ref, TIMES, (2.0, 0.0), (0.6, 0.0), WALL, np.zeros((2, 2)), WALL_HOLDS, 0.1,
                   bodies=WALL_BODIES)
     assert held.blocked > 0
+
+
+def test_a_sample_blocked_twice_counts_once():
+    # a closed pair 0.6 m apart (bodies 0.35 + 0.35) and a goal at the lower disc's centre: the
+    # path crosses the gap near the upper disc, outside the goal disc's hold radius, then turns
+    # down into the goal disc, so the goal rule and the gap rule both move its last samples
+    pair = np.array([[1.0, -0.3], [1.0, 0.3]])
+    points = [(0.8, 0.28), (0.95, 0.28), (1.1, 0.28), (1.2, 0.1), (1.15, -0.1), (1.05, -0.25)]
+    x_ref = np.zeros((11, 10))
+    x_ref[:, 0:2] = points + [(1.0, -0.3)] * 5
+    x_ref[:, 5] = 0.3
+    out = govern(x_ref, TIMES, (1.0, -0.3), (0.6, 0.28), pair, np.zeros((2, 2)), WALL_HOLDS, 0.1,
+                 bodies=WALL_BODIES)
+    goal_only = govern(x_ref, TIMES, (1.0, -0.3), (0.6, 0.28), pair, np.zeros((2, 2)),
+                       WALL_HOLDS, 0.1)
+    assert 0 < goal_only.blocked < out.blocked        # both rules moved samples
+    changed = np.any(out.x_ref != x_ref, axis=1)
+    assert out.blocked == int(changed.sum()) == 9     # samples 2..10, each once

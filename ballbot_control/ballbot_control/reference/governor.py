@@ -162,5 +162,6 @@ def govern(x_ref, times, goal, robot_position, centres, velocities, radii,
             k, i, _, stop = gap
             out[k:, 0:2] = stop
             out[k:, N_Q:] = 0.0
-            return Governed(out, int(rows.size) + out.shape[0] - k, i)
+            moved = np.union1d(rows, np.arange(k, out.shape[0]))    # a sample counts once
+            return Governed(out, int(moved.size), i)
     return Governed(out, int(rows.size), last)
