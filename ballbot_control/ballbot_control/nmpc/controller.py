@@ -361,9 +361,9 @@ class Nmpc:
         goal = (np.asarray(reference.sample(np.array([end])), dtype=float).reshape(-1)[0:2]
                 if end is not None else x_ref[-1, 0:2])
         c, v, r, _ = arrays
-        out = govern(x_ref, pr.node_times, goal, x0[0:2], c, v,
-                     r + cfg.robot_radius + cfg.safety_margin, cfg.stop_distance,
-                     r + cfg.robot_radius if cfg.closed_gaps else None)
+        bodies = r + cfg.robot_radius
+        out = govern(x_ref, pr.node_times, goal, x0[0:2], c, v, bodies + cfg.safety_margin,
+                     cfg.stop_distance, bodies if cfg.closed_gaps else None)
         return out.x_ref, out.blocked
 
     def _relevant(self, x0, arrays) -> cbf.Relevant:

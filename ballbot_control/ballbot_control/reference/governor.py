@@ -94,9 +94,9 @@ def closed_gap_stop(points, centres, bodies, holds, robot_position):
                 if normal @ (path[0] - cross) < 0.0:
                     normal = -normal
                 # out along the normal until clear of both safety radii
-                out = max(np.sqrt(max(h * h - float(np.sum((cross - cc) ** 2)), 0.0))
-                          for h, cc in ((holds[i], c[i]), (holds[j], c[j])))
-                return k, i, j, cross + out * normal
+                clear = max(np.sqrt(max(h * h - float(np.sum((cross - cc) ** 2)), 0.0))
+                            for h, cc in ((holds[i], c[i]), (holds[j], c[j])))
+                return k, i, j, cross + clear * normal
         prev = points[k]
     return None
 
@@ -156,10 +156,10 @@ def govern(x_ref, times, goal, robot_position, centres, velocities, radii,
         out[k, N_Q:] = 0.0
         last = i
     if bodies is not None:
-        gap = closed_gap_stop(out[:, 0:2], oc, np.asarray(bodies, dtype=float).reshape(-1),
-                              hold, p)
-        if gap is not None:
-            k, i, _, stop = gap
+        closed = closed_gap_stop(out[:, 0:2], oc, np.asarray(bodies, dtype=float).reshape(-1),
+                                 hold, p)
+        if closed is not None:
+            k, i, _, stop = closed
             out[k:, 0:2] = stop
             out[k:, N_Q:] = 0.0
             moved = np.union1d(rows, np.arange(k, out.shape[0]))    # a sample counts once
