@@ -16,7 +16,7 @@ import scipy.signal
 
 from ballbot_control.errors import ConfigError, InputError
 from ballbot_control.eso.observer import EsoConfig, ExtendedStateObserver, discretize
-from ballbot_control.eso.sync import Arrival, CommandPairing, PairingConfig
+from ballbot_control.eso.sync import Arrival, CommandPairing, PairingConfig, SimClockFollower
 from ballbot_msgs_py.codegen_cache import compiled
 from ballbot_sim.dynamics import BallbotModel, ModelParams
 from tests.bench_eso import closed_loop
@@ -289,6 +289,84 @@ def test_realtime_mode_never_waits_and_uses_zero_before_any_command():
     samples = pairing.pop_ready()
     assert [(s.stamp_ns, s.dt_ns) for s in samples] == [(0, 0), (3 * MS, 3 * MS), (41 * MS, 38 * MS)]
     assert all(s.command_stamp_ns is None and not s.u.any() for s in samples)
+
+
+def _relayed_run(measurement_delay_ms: float, use_clock: bool):
+    """A real-time timeline in sim = wall time [ms]: the plant steps every 5 ms, integrating
+    (t - 5, t] at wall t with the newest command received by then (sim_node's real-time loop);
+    /clock every 10 ms, 0.3 ms in transit; the command answering t_k = 0, 20, ... (value 0.1 (k + 1) N m)
+    reaches the plant and the observer at t_k + 8 ms + the measurement delay; measurements reach
+    the observer ``measurement_delay_ms`` late. Returns (paired u, the plant's u) per measurement.
+    """
+    pairing = CommandPairing(PairingConfig(control_period_ns=20 * MS, mode="realtime"))
+    follower = SimClockFollower(20 * MS, 5 * MS)
+    events = [(t + 0.3, 0, t) for t in range(0, 400, 10)]                       # /clock
+    arrivals = [(k * 20 + 8.0 + measurement_delay_ms + 0.7 * (k % 3), k) for k in range(19)]
+    events += [(a, 1, k) for a, k in arrivals]                                  # commands
+    events += [(t + measurement_delay_ms, 2, t) for t in range(0, 400, 5)]      # measurements
+    paired, truth = [], []
+    for wall, kind, value in sorted(events):
+        wall_ns = int(round(wall * MS))
+        if kind == 0:
+            follower.observe(value * MS, wall_ns)
+        elif kind == 1:
+            in_force = follower.in_force(wall_ns) if use_clock else None
+            assert pairing.add_command(value * 20 * MS, [0.1 * (value + 1)] * 3, in_force)
+        else:
+            pairing.add_measurement(value * MS, np.zeros(5))
+            for sample in pairing.pop_ready():
+                if sample.dt_ns:
+                    paired.append(sample.u[0])
+                    received = [0.1 * (k + 1) for a, k in arrivals if a <= sample.stamp_ns / MS]
+                    truth.append(received[-1] if received else 0.0)
+    return np.array(paired), np.array(truth)
+
+
+@pytest.mark.parametrize("measurement_delay_ms", [0.5, 20.0])
+def test_realtime_pairs_each_measurement_with_the_torque_the_plant_applied(measurement_delay_ms):
+    """With /clock the observer gets the plant's own torque for every step, whether the
+    measurements come at once or 20 ms late; by stamps alone a 20 ms delay pairs most steps
+    with a command the plant had not yet received (the fall of docs/RELIABILITY.md)."""
+    paired, truth = _relayed_run(measurement_delay_ms, use_clock=True)
+    assert len(paired) == 79 and np.array_equal(paired, truth)
+    by_stamp, truth = _relayed_run(measurement_delay_ms, use_clock=False)
+    wrong = int(np.sum(by_stamp != truth))
+    if measurement_delay_ms > 5:
+        assert wrong > len(truth) // 2
+    else:
+        assert wrong == 0
+
+
+def test_sim_clock_follower_extrapolates_one_clock_period_at_most():
+    follower = SimClockFollower(10 * MS, 5 * MS)
+    assert follower.now(0) is None and follower.in_force(0) is None
+    follower.observe(100 * MS, 1_000 * MS)
+    assert follower.now(1_003 * MS) == 103 * MS
+    assert follower.in_force(1_003 * MS) == 100 * MS   # the step (100, 105] it is applied over
+    assert follower.in_force(1_006 * MS) == 105 * MS
+    assert follower.now(1_050 * MS) == 110 * MS         # a stalled sim is not run ahead of
+    follower.observe(90 * MS, 1_060 * MS)               # an older clock changes nothing
+    assert follower.now(1_060 * MS) == 110 * MS
+    follower.observe(110 * MS, 1_061 * MS)
+    assert follower.now(1_062 * MS) == 111 * MS
+
+
+def test_a_realtime_command_is_never_in_force_before_its_stamp_and_the_newest_wins_a_step():
+    pairing = CommandPairing(PairingConfig(control_period_ns=20 * MS, mode="realtime"))
+    pairing.add_measurement(0, np.zeros(5))
+    pairing.pop_ready()
+    assert pairing.add_command(20 * MS, np.ones(3), in_force_ns=10 * MS)   # clock behind
+    assert pairing.add_command(40 * MS, np.full(3, 2.0), in_force_ns=60 * MS)  # arrived late
+    assert pairing.add_command(60 * MS, np.full(3, 3.0), in_force_ns=60 * MS)  # same step
+    assert pairing.latest_command_ns == 60 * MS
+    assert not pairing.add_command(60 * MS, np.zeros(3), in_force_ns=70 * MS)  # resend
+    for t in (20, 25, 60, 65):
+        pairing.add_measurement(t * MS, np.zeros(5))
+    at20, at25, at60, at65 = pairing.pop_ready()
+    assert at20.command_stamp_ns is None and not at20.u.any()
+    assert at25.command_stamp_ns == 20 * MS and np.array_equal(at25.u, np.ones(3))
+    assert at60.command_stamp_ns == 20 * MS and np.array_equal(at60.u, np.ones(3))
+    assert at65.command_stamp_ns == 60 * MS and np.array_equal(at65.u, np.full(3, 3.0))
 
 
 def test_bounded_queue_overflows():

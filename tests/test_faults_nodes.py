@@ -261,10 +261,11 @@ def test_latency_on_the_measurement_path_realtime(probe, node_processes, tmp_pat
     """Real-time mode with a relay adding ``delay_ms`` between the sim and the ESO, paper_static
     for 8 s: measures the limit (stable, or the limit measured and documented).
 
-    With the short first interval the robot falls in most runs at 20 ms and in some at 5 ms
-    (it held in 4 of 24 runs at 20 ms; with equal intervals 4 of 4: docs/RELIABILITY.md). What
-    must hold either way: the controller stays up and every torque reaching the plant is
-    finite and within the limit. When it does hold, it must also be collision-free and upright.
+    It held in 10 of 10 runs at 20 ms and 4 of 4 at 5 ms once the ESO paired each measurement
+    with the torque the plant applied (from /clock); by command stamps alone it fell in 20 of 24
+    at 20 ms (docs/RELIABILITY.md). What must hold either way: the controller stays up and
+    every torque reaching the plant is finite and within the limit. When it does hold, it must
+    also be collision-free and upright.
     """
     p = probe(f"fault_latency_{delay_ms}", attacker=False)
     relay = NodeProcess("tests.delay_relay", ["ballbot/measurement",

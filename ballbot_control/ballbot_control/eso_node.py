@@ -1,7 +1,8 @@
 """eso_node: Extended State Observer (eq. 13) from measurements and the torques in force.
 
-Subscribes ``ballbot/measurement`` (sensor_msgs/JointState, position = q) and
-``ballbot/wheel_torque_cmd`` (JointState, effort = wheel torques, stamp = control instant).
+Subscribes ``ballbot/measurement`` (sensor_msgs/JointState, position = q),
+``ballbot/wheel_torque_cmd`` (JointState, effort = wheel torques, stamp = control instant) and,
+in real time, ``/clock`` (the plant step each command reaches the plant in).
 Publishes ``ballbot/estimate`` (JointState: position = q_hat_1, velocity = q_hat_2,
 effort = q_hat_3, the total disturbance in generalized accelerations), ``ballbot/odom``
 (nav_msgs/Odometry, the ground truth's conventions: twist in ``base_link``) and ``/diagnostics``.
@@ -29,11 +30,12 @@ from __future__ import annotations
 import dataclasses
 import math
 import sys
+import time
 
 import numpy as np
 
 from ballbot_control.eso.observer import HOLDS, EsoConfig, ExtendedStateObserver
-from ballbot_control.eso.sync import Arrival, CommandPairing, PairingConfig
+from ballbot_control.eso.sync import Arrival, CommandPairing, PairingConfig, SimClockFollower
 from ballbot_control.errors import InputError
 from ballbot_msgs_py import topics
 from ballbot_msgs_py.config import require
@@ -42,8 +44,9 @@ from ballbot_msgs_py.conversions import (MessageError, diagnostic_array, diagnos
                                          odometry_transform, pose_covariance_from_q,
                                          state_msg)
 from ballbot_msgs_py.node_runtime import run_node
-from ballbot_msgs_py.stamps import NS_PER_S
-from ballbot_msgs_py.qos import DIAGNOSTICS, LATCHED, STREAM, TF, TF_STATIC, subscribe
+from ballbot_msgs_py.stamps import NS_PER_S, stamp_to_ns
+from ballbot_msgs_py.qos import (DIAGNOSTICS, LATCHED, STREAM, STREAM_INPUT, TF, TF_STATIC,
+                                 subscribe)
 from ballbot_sim.robot_model import fixed_frames, urdf
 from geometry_msgs.msg import TransformStamped
 from std_msgs.msg import String
@@ -54,6 +57,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from tf2_msgs.msg import TFMessage
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
 NODE_NAME = "eso_node"
@@ -190,6 +194,13 @@ class EsoNode(Node):
         self.tf_pub = self.create_publisher(TFMessage, topics.TF, TF)
         self._publish_robot_model(config.model)
         self.diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, DIAGNOSTICS)
+        # real time: a command is paired from the plant step it reached the plant in, which
+        # /clock tells (ballbot_control.eso.sync); its period divides the control period
+        self._sim_clock: SimClockFollower | None = None
+        if config.mode == "realtime":
+            self._sim_clock = SimClockFollower(config.control_period_ns,
+                                               config.measurement_period_ns)
+            subscribe(self, Clock, topics.CLOCK, self._on_clock, STREAM_INPUT)
         subscribe(self, JointState, topics.WHEEL_TORQUE_CMD, self._on_command, STREAM)
         subscribe(self, JointState, topics.MEASUREMENT, self._on_measurement, STREAM)
         poles = ", ".join(f"{complex(p):.1f}" for p in config.eso_config().poles())
@@ -232,13 +243,19 @@ class EsoNode(Node):
             self._warn(f"dropped wheel_torque_cmd stamped {stamp} ns, in the future of the newest "
                        f"measurement ({newest} ns)")
             return
-        if not self.pairing.add_command(stamp, u):
+        in_force = None
+        if self._sim_clock is not None:
+            in_force = self._sim_clock.in_force(time.monotonic_ns())
+        if not self.pairing.add_command(stamp, u, in_force):
             latest = self.pairing.latest_command_ns
             if stamp != latest:  # an exact repeat is a controller resend: nothing to do
                 self.counts["dropped_commands"] += 1
                 self._warn(f"dropped out-of-order command at {stamp} ns (latest {latest} ns)")
             return
         self._process_ready()
+
+    def _on_clock(self, msg: Clock) -> None:
+        self._sim_clock.observe(stamp_to_ns(msg.clock), time.monotonic_ns())
 
     def _on_measurement(self, msg: JointState) -> None:
         try:

@@ -7,6 +7,16 @@ a command with stamp >= the last control instant before ``t``, ``floor((t - 1) /
 arrived, so the result never depends on which topic's message happened to arrive first. In
 real-time mode nothing waits: the latest command received is used (zero torque before the first).
 The very first measurement initializes the observer and needs no command.
+
+In real time a command's stamp is the control instant it answers, not the instant the plant
+starts applying it. The real-time sim integrates each measurement step when the wall clock
+reaches the step's end, with the newest torque received by then, so a command that reaches it
+within (t, t + step] is in force over that whole step. With the measurement
+path delayed (a 20 ms relay), the command answering t_k arrives about 28 ms after t_k, and
+pairing by its stamp attributed it to measurements taken before it acted; the observer's
+disturbance then chased the error and the robot fell (docs/RELIABILITY.md). So a real-time
+command can carry ``in_force_ns``, the sim time it takes effect, estimated by
+:class:`SimClockFollower` from ``/clock``, and is paired by that.
 """
 
 from __future__ import annotations
@@ -58,7 +68,8 @@ class Sample:
     q: np.ndarray       # (5,)
     u: np.ndarray       # (3,) saturated command in force over (stamp - dt, stamp]
     dt_ns: int
-    command_stamp_ns: int | None  # stamp of the paired command, None if none (zero torque)
+    command_stamp_ns: int | None  # the paired command's stamp, or in real time the step it was in
+                                  # force from; None if none (zero torque)
 
 
 class CommandPairing:
@@ -66,7 +77,8 @@ class CommandPairing:
 
     def __init__(self, config: PairingConfig):
         self.config = config
-        self._cmd_stamps: list[int] = []
+        self._latest_stamp: int | None = None
+        self._cmd_stamps: list[int] = []    # the instant each command is in force from
         self._cmd_values: list[np.ndarray] = []
         self._pending: deque[tuple[int, np.ndarray]] = deque()
         self.last_processed_ns: int | None = None
@@ -78,16 +90,29 @@ class CommandPairing:
 
     @property
     def latest_command_ns(self) -> int | None:
-        return self._cmd_stamps[-1] if self._cmd_stamps else None
+        """Stamp of the newest command recorded (None before the first)."""
+        return self._latest_stamp
 
-    def add_command(self, stamp_ns: int, u) -> bool:
+    def add_command(self, stamp_ns: int, u, in_force_ns: int | None = None) -> bool:
         """Record a command; False (and ignored) if its stamp is not newer than the latest one
-        (an exact repeat is a controller resend, older is out of order)."""
-        if self._cmd_stamps and stamp_ns <= self._cmd_stamps[-1]:
+        (an exact repeat is a controller resend, older is out of order).
+
+        ``in_force_ns``: the sim time [ns] the plant starts applying it (real time; None: its
+        stamp). A command is never in force before its stamp, nor before the previous one; one
+        in force from the same instant as the previous one replaces it, as the plant applies
+        only the newest.
+        """
+        if self._latest_stamp is not None and stamp_ns <= self._latest_stamp:
             return False
+        self._latest_stamp = int(stamp_ns)
+        key = int(stamp_ns) if in_force_ns is None else max(int(stamp_ns), int(in_force_ns))
         limit = self.config.torque_limit
-        self._cmd_stamps.append(int(stamp_ns))
-        self._cmd_values.append(np.clip(np.asarray(u, dtype=float), -limit, limit))
+        value = np.clip(np.asarray(u, dtype=float), -limit, limit)
+        if self._cmd_stamps and key <= self._cmd_stamps[-1]:
+            self._cmd_values[-1] = value
+            return True
+        self._cmd_stamps.append(key)
+        self._cmd_values.append(value)
         return True
 
     def add_measurement(self, stamp_ns: int, q) -> Arrival:
@@ -135,3 +160,43 @@ class CommandPairing:
             out.append(Sample(stamp, q, u, dt, cmd_stamp))
             self.last_processed_ns = stamp
         return out
+
+
+class SimClockFollower:
+    """Sim time now [ns], in real time: the newest ``/clock`` stamp plus the wall time since it
+    arrived, at most one clock period (so a sim that stalls is not run ahead of).
+
+    Parameters
+    ----------
+    clock_period_ns : int
+        Period of ``/clock`` [ns] (the sim's ``clock_rate``).
+    step_ns : int
+        The plant's measurement step [ns]: :meth:`in_force` rounds down to it.
+    """
+
+    def __init__(self, clock_period_ns: int, step_ns: int):
+        require(clock_period_ns > 0, "clock_rate", "gives a clock period of 0 ns")
+        require(step_ns > 0, "measurement_rate", "gives a measurement period of 0 ns")
+        self.clock_period_ns = int(clock_period_ns)
+        self.step_ns = int(step_ns)
+        self._clock_ns: int | None = None
+        self._wall_ns = 0
+
+    def observe(self, clock_ns: int, wall_ns: int) -> None:
+        """A ``/clock`` message stamped ``clock_ns`` arrived at monotonic wall ``wall_ns``."""
+        if self._clock_ns is None or clock_ns > self._clock_ns:
+            self._clock_ns, self._wall_ns = int(clock_ns), int(wall_ns)
+
+    def now(self, wall_ns: int) -> int | None:
+        """The sim time at monotonic wall ``wall_ns``; None before the first ``/clock``."""
+        if self._clock_ns is None:
+            return None
+        return self._clock_ns + min(max(int(wall_ns) - self._wall_ns, 0), self.clock_period_ns)
+
+    def in_force(self, wall_ns: int) -> int | None:
+        """The start of the plant step a command arriving at ``wall_ns`` is applied over:
+        :meth:`now` rounded down to the step grid (None before the first ``/clock``). Paired by
+        "the largest instant strictly below the measurement", it answers the measurement that
+        ends that step and those after it."""
+        t = self.now(wall_ns)
+        return None if t is None else (t // self.step_ns) * self.step_ns
