@@ -6,7 +6,7 @@ eso_node:
     alpha_1: 4.1                # observer gains of eq. (13), Table 1; H of eq. (14) must be Hurwitz
     alpha_2: 8.1
     alpha_3: 1.5
-    epsilon: 0.01               # poles at eig(H)/epsilon: -20.5, -194.7 +/- 187.3j rad/s
+    epsilon: 0.005              # poles at eig(H)/epsilon: -41.1, -389.5 +/- 374.6j rad/s (Table 1: 0.01; docs/SAFETY.md)
     measurement_hold: foh       # foh: q linear between samples (accurate); zoh: q_{k-1} held
     estimate_rate: 0.0          # Hz; 0 = an estimate for every measurement
     mode: lockstep              # lockstep | realtime (no waiting; latest command, zero before any)

@@ -57,10 +57,12 @@ def test_routh_hurwitz_boundary():
 
 
 def test_table1_poles():
-    cfg = EsoConfig()
+    cfg = EsoConfig(epsilon=0.01)
     expected = np.roots([1.0, 4.1, 8.1, 1.5]) / 0.01
     assert np.allclose(np.sort_complex(cfg.poles()), np.sort_complex(expected))
     assert np.allclose(sorted(np.abs(cfg.poles())), [20.55, 270.2, 270.2], rtol=1e-3)
+    # the default keeps Table 1's gains at twice the bandwidth (docs/SAFETY.md)
+    assert np.allclose(np.sort_complex(EsoConfig().poles()), np.sort_complex(2.0 * expected))
 
 
 # ---- discretization --------------------------------------------------------------------------
@@ -146,8 +148,8 @@ def test_non_finite_inputs_are_refused_and_leave_the_state(model):
 
 
 # ---- convergence to the total disturbance ----------------------------------------------------
-def _open_loop(model, plant_step, x0, u, d, duration, period=0.002):
-    obs = ExtendedStateObserver(model, EsoConfig(sample_period=period))
+def _open_loop(model, plant_step, x0, u, d, duration, period=0.002, epsilon=EsoConfig.epsilon):
+    obs = ExtendedStateObserver(model, EsoConfig(sample_period=period, epsilon=epsilon))
     x = np.asarray(x0, dtype=float)
     obs.update(x[:5], u)
     rows = []
@@ -164,12 +166,14 @@ def test_q3_converges_to_constant_total_disturbance(model, plant_step):
     """Open loop, upright, constant yaw disturbance and yaw torque: f is exactly constant."""
     d = np.array([0.0, 0.0, 0.0, 0.0, 0.2])
     u = np.array([0.05, 0.05, 0.05])  # equal torques yaw the body, nothing else
-    obs, rows = _open_loop(model, plant_step, np.zeros(10), u, d, 1.2)
+    # Table 1's bandwidth: the ripple bound below is worked out for it
+    obs, rows = _open_loop(model, plant_step, np.zeros(10), u, d, 1.2, epsilon=0.01)
     x, est, f_true = rows[-1]
     assert abs(f_true[4]) > 0.5 and np.allclose(f_true[:4], 0.0, atol=1e-9)
     # converged (slow pole 20.5 rad/s, 1.2 s = 25 time constants) up to the FOH ripple: the
     # piecewise-linear hold of a parabola is an impulse train of accelerations, whose
     # low-passed value at the sample instants differs from f by ~3e-5 relative at 2 ms
+    # (twice the bandwidth lets more of it through: 4.7e-4 at the default epsilon, measured)
     assert np.allclose(est.q3, f_true, atol=1e-4 * abs(f_true[4]))
     assert np.allclose(est.q2, x[5:], atol=1e-6)
     # d_hat is the external part -M^-1 D (eq. 10 sign)

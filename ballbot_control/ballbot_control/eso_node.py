@@ -82,7 +82,7 @@ class EsoNodeConfig:
     alpha_1: float = 4.1
     alpha_2: float = 8.1
     alpha_3: float = 1.5
-    epsilon: float = 0.01
+    epsilon: float = EsoConfig.epsilon
     measurement_hold: str = "foh"
     measurement_rate: float = 200.0
     control_rate: float = 50.0

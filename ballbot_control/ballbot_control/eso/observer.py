@@ -83,7 +83,9 @@ class EsoConfig:
     alpha_1, alpha_2, alpha_3 : float
         Observer gains of eq. (13) (Table 1: 4.1, 8.1, 1.5). H of eq. (14) must be Hurwitz.
     epsilon : float
-        Bandwidth parameter of eq. (13), > 0 (Table 1: 0.01). Poles scale as 1 / epsilon.
+        Bandwidth parameter of eq. (13), > 0. Poles scale as 1 / epsilon. Table 1 gives 0.01;
+        the default 0.005 doubles the bandwidth, so that d_hat follows a plant up to 20 % off
+        the model in tight spots (the safety campaign's last three collisions: docs/SAFETY.md).
     sample_period : float
         Nominal measurement period [s]; its discretization is built at start-up. The dataclass
         default is 2 ms (500 Hz); ``eso_node`` passes ``1 / measurement_rate`` (5 ms at its
@@ -98,7 +100,7 @@ class EsoConfig:
     alpha_1: float = 4.1
     alpha_2: float = 8.1
     alpha_3: float = 1.5
-    epsilon: float = 0.01
+    epsilon: float = 0.005
     sample_period: float = 0.002
     measurement_hold: str = "foh"
     max_cached_periods: int = 64
