@@ -32,7 +32,9 @@ With Table 1's gains (4.1, 8.1, 1.5, eps = 0.01) the observer poles are ``eig(H)
 -20.5 and -194.7 +/- 187.3j rad/s (|s| = 270 rad/s). The exact discretization is stable at *any*
 sample period (its eigenvalues are ``exp(s T)``). What the period limits is accuracy: the holds of
 ``b(q) u`` and of q are exact only if q is (close to) linear over a sample, so the period must be
-short on the scale of the fast poles, ``T << 1 / 270 s = 3.7 ms``. Measured by
+short on the scale of the fast poles, ``T << 1 / 270 s = 3.7 ms``. The default epsilon, 0.005,
+doubles every pole (|s| = 540 rad/s) and halves that scale; it was chosen in closed loop, against
+plants up to 20 % off the model (docs/SAFETY.md). Measured by
 ``tests/bench_eso.py`` (LQR at 50 Hz on the estimate; RMS over 0.5..5 s):
 
 =================  ===========  ===========  ===========
