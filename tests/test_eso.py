@@ -298,9 +298,10 @@ def test_realtime_mode_never_waits_and_uses_zero_before_any_command():
 def _relayed_run(measurement_delay_ms: float, use_clock: bool):
     """A real-time timeline in sim = wall time [ms]: the plant steps every 5 ms, integrating
     (t - 5, t] at wall t with the newest command received by then (sim_node's real-time loop);
-    /clock every 10 ms, 0.3 ms in transit; the command answering t_k = 0, 20, ... (value 0.1 (k + 1) N m)
-    reaches the plant and the observer at t_k + 8 ms + the measurement delay; measurements reach
-    the observer ``measurement_delay_ms`` late. Returns (paired u, the plant's u) per measurement.
+    /clock every 10 ms, 0.3 ms in transit; the command answering t_k = 0, 20, ... (value
+    0.1 (k + 1) N m) reaches the plant and the observer at t_k + 8 ms + the measurement delay;
+    measurements reach the observer ``measurement_delay_ms`` late. Returns (paired u, the
+    plant's u) per measurement.
     """
     pairing = CommandPairing(PairingConfig(control_period_ns=20 * MS, mode="realtime"))
     follower = SimClockFollower(20 * MS, 5 * MS)
@@ -341,7 +342,7 @@ def test_realtime_pairs_each_measurement_with_the_torque_the_plant_applied(measu
         assert wrong == 0
 
 
-def test_sim_clock_follower_extrapolates_one_clock_period_at_most():
+def test_sim_clock_follower_extrapolates_at_most_its_limit():
     follower = SimClockFollower(10 * MS, 5 * MS)
     assert follower.now(0) is None and follower.in_force(0) is None
     follower.observe(100 * MS, 1_000 * MS)

@@ -79,11 +79,12 @@ class EsoNodeConfig:
     """
 
     model: ModelParams = dataclasses.field(default_factory=ModelParams)
-    alpha_1: float = 4.1
-    alpha_2: float = 8.1
-    alpha_3: float = 1.5
+    # the observer's own defaults (Table 1's gains): one home, in EsoConfig
+    alpha_1: float = EsoConfig.alpha_1
+    alpha_2: float = EsoConfig.alpha_2
+    alpha_3: float = EsoConfig.alpha_3
     epsilon: float = EsoConfig.epsilon
-    measurement_hold: str = "foh"
+    measurement_hold: str = EsoConfig.measurement_hold
     measurement_rate: float = 200.0
     control_rate: float = 50.0
     estimate_rate: float = 0.0
@@ -195,7 +196,8 @@ class EsoNode(Node):
         self._publish_robot_model(config.model)
         self.diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, DIAGNOSTICS)
         # real time: a command is paired from the plant step it reached the plant in, which
-        # /clock tells (ballbot_control.eso.sync); its period divides the control period
+        # /clock tells (ballbot_control.eso.sync); the /clock period divides the control period,
+        # so extrapolating one control period past the newest tick covers a missed one
         self._sim_clock: SimClockFollower | None = None
         if config.mode == "realtime":
             self._sim_clock = SimClockFollower(config.control_period_ns,

@@ -11,12 +11,12 @@ The very first measurement initializes the observer and needs no command.
 In real time a command's stamp is the control instant it answers, not the instant the plant
 starts applying it. The real-time sim integrates each measurement step when the wall clock
 reaches the step's end, with the newest torque received by then, so a command that reaches it
-within (t, t + step] is in force over that whole step. With the measurement
-path delayed (a 20 ms relay), the command answering t_k arrives about 28 ms after t_k, and
-pairing by its stamp attributed it to measurements taken before it acted; the observer's
-disturbance then chased the error and the robot fell (docs/RELIABILITY.md). So a real-time
-command can carry ``in_force_ns``, the sim time it takes effect, estimated by
-:class:`SimClockFollower` from ``/clock``, and is paired by that.
+within (t, t + step] is in force over that whole step. With the measurement path delayed (a
+20 ms relay), the command answering t_k arrives about 28 ms after t_k, and pairing by its stamp
+attributed it to measurements taken before it acted; the observer's disturbance then chased the
+error and the robot fell (docs/RELIABILITY.md). So a real-time command can carry
+``in_force_ns``, the sim time it takes effect, estimated by :class:`SimClockFollower` from
+``/clock``, and is paired by that.
 """
 
 from __future__ import annotations
@@ -164,20 +164,21 @@ class CommandPairing:
 
 class SimClockFollower:
     """Sim time now [ns], in real time: the newest ``/clock`` stamp plus the wall time since it
-    arrived, at most one clock period (so a sim that stalls is not run ahead of).
+    arrived, at most ``max_extrapolation_ns`` (so a sim that stalls is not run ahead of).
 
     Parameters
     ----------
-    clock_period_ns : int
-        Period of ``/clock`` [ns] (the sim's ``clock_rate``).
+    max_extrapolation_ns : int
+        Longest wall time [ns] added to the newest ``/clock`` stamp; at least the ``/clock``
+        period (``eso_node`` passes the control period, which that period divides).
     step_ns : int
         The plant's measurement step [ns]: :meth:`in_force` rounds down to it.
     """
 
-    def __init__(self, clock_period_ns: int, step_ns: int):
-        require(clock_period_ns > 0, "clock_rate", "gives a clock period of 0 ns")
+    def __init__(self, max_extrapolation_ns: int, step_ns: int):
+        require(max_extrapolation_ns > 0, "control_rate", "gives an extrapolation limit of 0 ns")
         require(step_ns > 0, "measurement_rate", "gives a measurement period of 0 ns")
-        self.clock_period_ns = int(clock_period_ns)
+        self.max_extrapolation_ns = int(max_extrapolation_ns)
         self.step_ns = int(step_ns)
         self._clock_ns: int | None = None
         self._wall_ns = 0
@@ -191,7 +192,8 @@ class SimClockFollower:
         """The sim time at monotonic wall ``wall_ns``; None before the first ``/clock``."""
         if self._clock_ns is None:
             return None
-        return self._clock_ns + min(max(int(wall_ns) - self._wall_ns, 0), self.clock_period_ns)
+        return self._clock_ns + min(max(int(wall_ns) - self._wall_ns, 0),
+                                    self.max_extrapolation_ns)
 
     def in_force(self, wall_ns: int) -> int | None:
         """The start of the plant step a command arriving at ``wall_ns`` is applied over:
