@@ -34,6 +34,7 @@ nmpc_node:
       weights_q: [1.0, 1.0, 1.0, 1.0, 1.0]      # Table 1's Q = I5 on q - q_r
       weights_qdot: [0.1, 0.1, 1.0, 1.0, 0.1]   # on q_dot - q_dot_r; tilt rates 1.0: damping for a plant off the model (docs/SAFETY.md)
       weights_u: [0.1, 0.1, 0.1]                # input effort (Table 1 gives none)
+      torque_rate_weight: 0.02  # on |u_0 - last command|^2: damps step-to-step torque chatter (docs/SAFETY.md)
       torque_limit: 5.0         # N m per wheel (below the sim's 10 N m saturation)
       tilt_limit_deg: 15.0      # |phi_x|, |phi_y| over the horizon
       speed_limit: 1.0          # m/s, ball speed over the horizon (soft rows; inscribed octagon)

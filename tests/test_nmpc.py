@@ -29,8 +29,10 @@ def test_first_control_matches_discrete_lqr_near_upright():
     # Unconstrained, terminal cost = DARE solution, equal intervals: the linear-quadratic part
     # of the NMPC is exactly the infinite-horizon LQR of the RK4 linearization, so u_0 = -K x up
     # to the model's nonlinearity, O(phi^2) ~ 1e-3 relative at 2 deg, and the QP tolerance.
-    # (The default's short first interval poses a different, finer problem.)
-    uniform = Nmpc(NmpcConfig(**UNBOUNDED, short_first_interval=False), MODEL)
+    # (The default's short first interval poses a different, finer problem, and the torque-rate
+    # term ties u_0 to the last command, which the LQR has no notion of.)
+    uniform = Nmpc(NmpcConfig(**UNBOUNDED, short_first_interval=False, torque_rate_weight=0.0),
+                   MODEL)
     for x in (np.r_[0, 0, 0, np.radians(2), 0, 0, 0, 0, 0, 0],
               np.r_[0.05, -0.03, np.radians(-1.5), 0, 0, 0.1, 0, 0, 0.2, 0]):
         uniform.reset()
@@ -38,6 +40,22 @@ def test_first_control_matches_discrete_lqr_near_upright():
         u_lqr = -uniform.k_lqr @ x
         assert res.success and res.fallback == "none"
         np.testing.assert_allclose(res.u, u_lqr, rtol=0, atol=1e-2 * np.abs(u_lqr).max())
+
+
+def test_torque_rate_weight_pulls_the_first_torque_to_the_last_command():
+    # the unconstrained QP's u_0 moves from the LQR's answer towards the command sent last
+    # period as the weight grows: a strictly shrinking distance, near zero at a large weight
+    x = np.r_[0, 0, 0, np.radians(2), 0, 0, 0, 0, 0, 0]
+    u_prev = np.array([1.0, -0.5, 0.25])
+    distances = []
+    for weight in (0.0, 0.02, 0.2, 2.0, 200.0):
+        ctrl = Nmpc(NmpcConfig(**UNBOUNDED, torque_rate_weight=weight), MODEL)
+        ctrl.u_last = u_prev.copy()
+        res = ctrl.step(StateEstimate(0, x), HoldPosition([0.0, 0.0]))
+        assert res.success
+        distances.append(float(np.linalg.norm(res.u - u_prev)))
+    assert all(a > b for a, b in zip(distances, distances[1:])), distances
+    assert distances[-1] < 0.02 * distances[0], distances
 
 
 def test_stabilizes_nonlinear_model_from_five_degrees(free_controller):

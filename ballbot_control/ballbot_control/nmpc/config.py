@@ -46,6 +46,9 @@ class NmpcConfig:
     weights_q: tuple[float, float, float, float, float] = (1.0, 1.0, 1.0, 1.0, 1.0)
     weights_qdot: tuple[float, float, float, float, float] = (0.1, 0.1, 1.0, 1.0, 0.1)
     weights_u: tuple[float, float, float] = (0.1, 0.1, 0.1)
+    #: 1/(N m)^2; weight on |u_0 - u_prev|^2, the first torque's change from the command sent
+    #: last period (0: off)
+    torque_rate_weight: float = 0.02
     torque_limit: float = 5.0
     tilt_limit_deg: float = 15.0
     #: m/s; the ball speed over the horizon stays within it (soft rows, see solvers.soft_rows)
@@ -153,6 +156,8 @@ class NmpcConfig:
                 "speed_slack_weight_l2", "speed slack weights must be >= 0 (l1) and > 0 (l2)")
         require(self.disturbance_decay >= 0.0, "disturbance_decay",
                 f"must be >= 0 s, got {self.disturbance_decay}")
+        require(self.torque_rate_weight >= 0.0, "torque_rate_weight",
+                f"must be >= 0, got {self.torque_rate_weight}")
         require(self.disturbance_filter >= 0.0, "disturbance_filter",
                 f"must be >= 0 s, got {self.disturbance_filter}")
         require(self.stop_distance >= 0.0, "stop_distance",
@@ -207,6 +212,9 @@ describe(NmpcConfig, {
     "weights_q": ParamDoc("stage weights on q - q_r (Table 1: Q = I5), each >= 0"),
     "weights_qdot": ParamDoc("stage weights on q_dot - q_dot_r, each >= 0"),
     "weights_u": ParamDoc("stage weights on the wheel torques, each > 0"),
+    "torque_rate_weight": ParamDoc("weight on the first torque's change from the last command "
+                                   "sent, |u_0 - u_prev|^2 (damps step-to-step chatter)",
+                                   "1/(N m)^2", "[0, inf)"),
     "torque_limit": ParamDoc("NMPC bound on each wheel torque (below the plant's saturation)",
                              "N m", "(0, inf)"),
     "tilt_limit_deg": ParamDoc("bound on |phi_x| and |phi_y| over the horizon", "deg",

@@ -330,7 +330,8 @@ class Nmpc:
         if self.config.use_reference_governor and arrays[0].shape[0]:
             x_ref, blocked = self._govern(reference, x_ref, x0, arrays)
         rel = self._relevant(x0, arrays)
-        p = self.problem.pack(x0, d_hat, x_ref, rel.slots if self.n_slots else np.zeros(0))
+        p = self.problem.pack(x0, d_hat, x_ref, rel.slots if self.n_slots else np.zeros(0),
+                              self.u_last)
         return p, rel, blocked, arrays[3]
 
     def _plausible(self, w: np.ndarray) -> bool:

@@ -300,8 +300,8 @@ class RtiSolver:
             p = casadi.MX.sym("p", pr.np_)
             states = casadi.reshape(w[:N_X * (n + 1)], N_X, n + 1)
             inputs = casadi.reshape(w[N_X * (n + 1):N_X * (n + 1) + N_U * n], N_U, n)
-            d = p[N_X:N_X + N_Q]
-            slots = p[N_X + N_Q + N_X * (n + 1):]
+            d = p[pr.i_d]
+            slots = p[pr.i_slots]
             x_next, a_d, b_d, c, cx, cu = mapped(
                 states[:, :n], inputs, casadi.mtimes(d, casadi.DM(pr.d_scale).T),
                 casadi.repmat(slots, 1, n), taus, dts)
@@ -396,8 +396,8 @@ class RtiSolver:
         """The QP at ``w`` through the separate stage function, numpy QP data and a plain call."""
         pr, n = self.problem, self.n
         x0 = p[0:N_X]
-        d = p[N_X:N_X + N_Q]
-        slots = p[N_X + N_Q + N_X * (n + 1):]
+        d = p[pr.i_d]
+        slots = p[pr.i_slots]
         xs = w[pr.ix]                       # (N+1, 10)
         us = w[pr.iu]                       # (N, 3)
         x_next, c, a = self.stages(xs[:n].T, us.T, d, slots)

@@ -166,7 +166,11 @@ class OcpProblem:
         self.n_soft, n_ss = self.soft_slack_coef.shape
         nw = N_X * (n + 1) + N_U * n + n_slots * n + n_ss * n
         w = casadi.MX.sym("w", nw)
-        p = casadi.MX.sym("p", N_X + N_Q + N_X * (n + 1) + cbf.SLOT_SIZE * n_slots)
+        # parameters: x_0 (10), d_hat (5), the last command sent (3), X_ref (N+1, 10), slots
+        p = casadi.MX.sym("p", N_X + N_Q + N_U + N_X * (n + 1) + cbf.SLOT_SIZE * n_slots)
+        self.i_d = slice(N_X, N_X + N_Q)
+        self.i_u_prev = slice(N_X + N_Q, N_X + N_Q + N_U)
+        self.i_slots = slice(N_X + N_Q + N_U + N_X * (n + 1), None)
         self.ix = np.arange(N_X * (n + 1)).reshape(n + 1, N_X)
         self.iu = N_X * (n + 1) + np.arange(N_U * n).reshape(n, N_U)
         self.i_s = N_X * (n + 1) + N_U * n + np.arange(n_slots * n).reshape(n, n_slots)
@@ -177,10 +181,11 @@ class OcpProblem:
         S = casadi.reshape(w[N_X * (n + 1) + N_U * n:nw - n_ss * n], n_slots, n)
         ST = casadi.reshape(w[nw - n_ss * n:], n_ss, n)
         x0 = p[0:N_X]
-        d = p[N_X:N_X + N_Q]
-        o = N_X + N_Q
+        d = p[self.i_d]
+        u_prev = p[self.i_u_prev]
+        o = self.i_u_prev.stop
         XR = casadi.reshape(p[o:o + N_X * (n + 1)], N_X, n + 1)
-        slots = p[o + N_X * (n + 1):]
+        slots = p[self.i_slots]
         taus = casadi.DM(self.node_times[:-1]).T
         mapped = self.stage.map(n)
         x_next_all, cbf_all = mapped(X[:, :n], U, casadi.mtimes(d, casadi.DM(self.d_scale).T),
@@ -217,6 +222,8 @@ class OcpProblem:
         dts = casadi.DM(self.dts).T                       # (1, N): a Riemann sum over the grid
         cost = casadi.sum2(dts * casadi.sum1(casadi.DM(wq) * e[:, :n] ** 2))
         cost += casadi.sum2(dts * casadi.sum1(casadi.DM(wr) * U ** 2))
+        if cfg.torque_rate_weight > 0.0:
+            cost += cfg.torque_rate_weight * casadi.sumsqr(U[:, 0] - u_prev)
         e_n = e[:, n]
         cost += casadi.bilin(casadi.DM(terminal_weight), e_n, e_n)
         if n_slots:
@@ -260,9 +267,11 @@ class OcpProblem:
         """Speed slacks (N,) [m/s]."""
         return np.asarray(w)[self.i_t[:, 1]]
 
-    def pack(self, x0, d_hat, x_ref, slots) -> np.ndarray:
-        """Parameter vector from the estimate (10,), d_hat (5,), X_ref (N+1, 10) and slots."""
-        return np.concatenate([x0, d_hat, np.asarray(x_ref, dtype=float).ravel(), slots])
+    def pack(self, x0, d_hat, x_ref, slots, u_prev=None) -> np.ndarray:
+        """Parameter vector from the estimate (10,), d_hat (5,), X_ref (N+1, 10), the slots
+        and the last command sent ``u_prev`` (3,) [N m] (zero when None)."""
+        u_prev = np.zeros(N_U) if u_prev is None else np.asarray(u_prev, dtype=float)
+        return np.concatenate([x0, d_hat, u_prev, np.asarray(x_ref, dtype=float).ravel(), slots])
 
     def states(self, w) -> np.ndarray:
         """Predicted states (N+1, 10) of a primal vector."""
