@@ -32,6 +32,20 @@ def decode_with_mcap_ros2(mcap_path: Path) -> Counter:
     return counts
 
 
+def stamped_payloads(mcap_path: Path, topic: str) -> list[tuple[int, bytes]]:
+    """``(stamp [ns], raw CDR payload)`` of every message on ``topic``, in log order, decoded with
+    mcap + mcap_ros2: the header's stamp, or a Clock's ``clock``."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    out = []
+    with open(mcap_path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        for _schema, _channel, message, decoded in reader.iter_decoded_messages(topics=[topic]):
+            stamp = decoded.header.stamp if hasattr(decoded, "header") else decoded.clock
+            out.append((stamp.sec * 1_000_000_000 + stamp.nanosec, bytes(message.data)))
+    return out
+
+
 def mcap_summary_counts(mcap_path: Path) -> dict[str, int]:
     from mcap.reader import make_reader
 

@@ -10,7 +10,7 @@ import threading
 
 import pytest
 
-from tests.bag_checks import check_bag_independently
+from tests.bag_checks import check_bag_independently, mcap_file_of, stamped_payloads
 from tests.ros_harness import REPO, wait_until
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
@@ -37,13 +37,19 @@ def test_orchestrated_bag_is_read_alike_by_independent_readers_with_grid_counts(
     instants = int(round(DURATION * 100)) + 1          # 100 Hz ground truth, t = 0 .. 3 s
     assert counts["/ballbot/ground_truth/state"] == instants
     assert counts["/ballbot/ground_truth/odom"] == instants
-    controls = int(round(DURATION * 50)) + 1            # 50 Hz control grid
-    # resends (same stamp) may add a few; none may be missing
-    assert controls <= counts["/ballbot/wheel_torque_cmd"] <= controls + 5
-    measurements = int(round(DURATION * 200)) + 1       # 200 Hz (sim_node.yaml)
-    assert measurements <= counts["/ballbot/measurement"] <= measurements + 5
-    assert instants <= counts["/clock"] <= instants + 5        # 100 Hz (+ resends)
-    assert counts["/ballbot/obstacles"] >= controls
+    # the lockstep grids, each instant exactly once; a lockstep resend repeats an instant (how
+    # many depends on the machine's load), and must repeat it byte for byte
+    mcap_path = mcap_file_of(run_bag)
+    for topic, rate in (("/ballbot/wheel_torque_cmd", 50), ("/ballbot/measurement", 200),
+                        ("/clock", 100)):
+        by_stamp: dict[int, set[bytes]] = {}
+        for stamp, payload in stamped_payloads(mcap_path, topic):
+            by_stamp.setdefault(stamp, set()).add(payload)
+        grid = [k * NS // rate for k in range(int(round(DURATION * rate)) + 1)]
+        assert sorted(by_stamp) == grid, topic
+        assert all(len(p) == 1 for p in by_stamp.values()), f"{topic}: a resend differs"
+        assert counts[topic] == sum(1 for _ in stamped_payloads(mcap_path, topic))
+    assert counts["/ballbot/obstacles"] >= int(round(DURATION * 50)) + 1
 
 
 def test_clock_replay_of_a_run_delivers_every_message_in_order(run_bag):
