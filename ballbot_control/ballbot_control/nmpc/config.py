@@ -47,7 +47,9 @@ class NmpcConfig:
     weights_qdot: tuple[float, float, float, float, float] = (0.1, 0.1, 1.0, 1.0, 0.1)
     weights_u: tuple[float, float, float] = (0.1, 0.1, 0.1)
     #: 1/(N m)^2; weight on |u_0 - u_prev|^2, the first torque's change from the command sent
-    #: last period (0: off)
+    #: last period (0: off). It damps the period-to-period torque alternation that a plant off
+    #: the model starts through d_hat's echo of each torque; 0.5 already costs the balance
+    #: (docs/SAFETY.md, "The torque-rate term")
     torque_rate_weight: float = 0.02
     torque_limit: float = 5.0
     tilt_limit_deg: float = 15.0
