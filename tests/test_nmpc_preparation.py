@@ -119,7 +119,9 @@ def test_feedback_answers_a_state_off_the_prediction_as_the_whole_step_does():
     ctrl.prepare(t_ns, PATH, OBSTACLES)
     x_pred = ctrl._shifted(t_ns)[ctrl.problem.ix[0]].copy()
     x_real = x_pred.copy()
-    x_real[[5, 7]] += 0.05                     # ball and tilt rates off the prediction
+    # ball and tilt rates off the prediction (0.1: the torque-rate term damps the response to a
+    # state error, and 0.05 moved the torques by 0.07 N m only)
+    x_real[[5, 7]] += 0.1
     fed = ctrl.step(StateEstimate(t_ns, x_real), PATH, OBSTACLES)
     whole = twin.step(StateEstimate(t_ns, x_real), PATH, OBSTACLES)
     unmoved = at_prediction.step(StateEstimate(t_ns, x_pred), PATH, OBSTACLES)

@@ -81,6 +81,7 @@ def test_one_compiled_call_and_buffers_give_the_reference_steps(layout_cls, plug
     torques = {}
     for fused, solver in solvers.items():
         ctrl.reset()
+        ctrl.u_last = np.zeros(3)       # the torque-rate term's last command: the same start
         ctrl.solver = solver
         out = []
         for k in range(4):
