@@ -167,10 +167,11 @@ class OcpProblem:
         nw = N_X * (n + 1) + N_U * n + n_slots * n + n_ss * n
         w = casadi.MX.sym("w", nw)
         # parameters: x_0 (10), d_hat (5), the last command sent (3), X_ref (N+1, 10), slots
-        p = casadi.MX.sym("p", N_X + N_Q + N_U + N_X * (n + 1) + cbf.SLOT_SIZE * n_slots)
         self.i_d = slice(N_X, N_X + N_Q)
-        self.i_u_prev = slice(N_X + N_Q, N_X + N_Q + N_U)
-        self.i_slots = slice(N_X + N_Q + N_U + N_X * (n + 1), None)
+        self.i_u_prev = slice(self.i_d.stop, self.i_d.stop + N_U)
+        self.i_x_ref = slice(self.i_u_prev.stop, self.i_u_prev.stop + N_X * (n + 1))
+        self.i_slots = slice(self.i_x_ref.stop, None)
+        p = casadi.MX.sym("p", self.i_x_ref.stop + cbf.SLOT_SIZE * n_slots)
         self.ix = np.arange(N_X * (n + 1)).reshape(n + 1, N_X)
         self.iu = N_X * (n + 1) + np.arange(N_U * n).reshape(n, N_U)
         self.i_s = N_X * (n + 1) + N_U * n + np.arange(n_slots * n).reshape(n, n_slots)
@@ -183,8 +184,7 @@ class OcpProblem:
         x0 = p[0:N_X]
         d = p[self.i_d]
         u_prev = p[self.i_u_prev]
-        o = self.i_u_prev.stop
-        XR = casadi.reshape(p[o:o + N_X * (n + 1)], N_X, n + 1)
+        XR = casadi.reshape(p[self.i_x_ref], N_X, n + 1)
         slots = p[self.i_slots]
         taus = casadi.DM(self.node_times[:-1]).T
         mapped = self.stage.map(n)
