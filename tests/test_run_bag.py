@@ -42,13 +42,14 @@ def test_orchestrated_bag_is_read_alike_by_independent_readers_with_grid_counts(
     mcap_path = mcap_file_of(run_bag)
     for topic, rate in (("/ballbot/wheel_torque_cmd", 50), ("/ballbot/measurement", 200),
                         ("/clock", 100)):
+        messages = stamped_payloads(mcap_path, topic)
+        assert counts[topic] == len(messages)
         by_stamp: dict[int, set[bytes]] = {}
-        for stamp, payload in stamped_payloads(mcap_path, topic):
+        for stamp, payload in messages:
             by_stamp.setdefault(stamp, set()).add(payload)
         grid = [k * NS // rate for k in range(int(round(DURATION * rate)) + 1)]
         assert sorted(by_stamp) == grid, topic
         assert all(len(p) == 1 for p in by_stamp.values()), f"{topic}: a resend differs"
-        assert counts[topic] == sum(1 for _ in stamped_payloads(mcap_path, topic))
     assert counts["/ballbot/obstacles"] >= int(round(DURATION * 50)) + 1
 
 
