@@ -282,6 +282,48 @@ def test_recorder_class_in_process(tmp_path, node_processes):
     assert mcap_file_of(tmp_path / "bag").name == "bag_0.mcap"
 
 
+def test_drain_all_without_an_executor_keeps_every_message_in_receive_order(tmp_path,
+                                                                          node_processes):
+    """The CLI's loop (no executor): discover and drain by hand, two streams at once."""
+    import rclpy
+
+    from ballbot_msgs_py.bag.recorder import BagRecorder, RecorderOptions
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node("draining_node", context=context)
+    recorder = BagRecorder(node, RecorderOptions(output=tmp_path / "bag", topics=["/a", "/b"]),
+                           log=lambda line: None)
+    drained = []
+    try:
+        pub = NodeProcess("tests.bag_graph", _pub_args([("/a", "std_msgs/msg/String", 500),
+                                                        ("/b", "std_msgs/msg/String", 100)],
+                                                       1.0, tmp_path / "p.json"),
+                          tmp_path / "logs", name="pub")
+        node_processes.append(pub)
+        while not (tmp_path / "p.json").exists() and pub.alive():
+            recorder.discover()
+            drained.append(recorder.drain_all())
+            time.sleep(0.02)
+        time.sleep(0.2)
+        drained.append(recorder.drain_all())
+    finally:
+        recorder.close()
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+    assert recorder.counts() == {"/a": 500, "/b": 100}
+    assert max(drained) > 1  # a drain takes a burst, not one message per wake-up
+    assert check_bag_independently(tmp_path / "bag") == {"/a": 500, "/b": 100}
+    from rclpy.serialization import deserialize_message
+    from std_msgs.msg import String
+
+    messages = list(BagReader(tmp_path / "bag").messages())
+    for topic, count in (("/a", 500), ("/b", 100)):
+        indexes = [int(deserialize_message(m.data, String).data)
+                   for m in messages if m.topic == topic]
+        assert indexes == list(range(count))
+
+
 def test_player_paces_by_log_time_and_rate(tmp_path):
     """In-process: a 0.6 s bag takes ~0.3 s at --rate 2 and ~0.6 s at rate 1 (no subscriber)."""
     import threading

@@ -11,7 +11,12 @@ offers reliable (else best effort), transient-local if every publisher does, kee
 (1000 by default). Types that cannot be imported are skipped with one warning.
 
 Throughput: each subscription callback also drains everything else already queued on its
-subscription (``take_message`` until empty), so one executor wake-up handles a burst. rclpy's
+subscription (``take_message`` until empty), so one executor wake-up handles a burst.
+:func:`run_recorder` without sim time does not use an executor at all: every ``take_interval``
+seconds it takes whatever each subscription holds (:meth:`BagRecorder.drain_all`), which costs
+a few percent of a core where an executor's wake-up per message cost half of one (about 1,000
+messages/s from a run; the receive time comes from the middleware, so it is not coarsened).
+rclpy's
 EventsExecutor (rclpy 7.1.6) fails with ``SystemError`` on callbacks that take the message info,
 which ``publishTime`` needs, so the default executor is the single-threaded one;
 ``with_message_info=False`` gives one-argument callbacks that work under the EventsExecutor
@@ -61,6 +66,7 @@ class RecorderOptions:
     compression: str | None = None
     poll_interval: float = 0.5
     depth: int = 1000
+    take_interval: float = 0.01         # wall seconds between drains (without sim time)
 
 
 @dataclass
@@ -97,7 +103,7 @@ class BagRecorder:
         self._waiting_for_clock = options.use_sim_time
         self._discovery_timer = node.create_timer(options.poll_interval, self.discover)
         self._flush_timer = node.create_timer(max(0.05, options.flush_interval / 2),
-                                              self._poll_writer)
+                                              self.poll_writer)
         self.log(f"record: writing {self.writer.mcap_path}")
         self.discover()
 
@@ -190,16 +196,8 @@ class BagRecorder:
                     topic.received += 1
 
         def drain() -> None:
-            sub = topic.subscription
-            if sub is None:
-                return
-            handle = sub.handle
-            with handle:
-                while True:
-                    taken = handle.take_message(sub.msg_type, True)
-                    if taken is None:
-                        return
-                    write(taken[0], taken[1])
+            for data, info in _take_queued(topic):
+                write(data, info)
 
         def guarded(data, info) -> None:
             if self._error is not None:
@@ -219,7 +217,33 @@ class BagRecorder:
                 guarded(data, None)
         return callback
 
-    def _poll_writer(self) -> None:
+    def drain_all(self) -> int:
+        """Write everything queued on every subscription, in receive order; return the count.
+
+        For a loop without an executor (the callbacks then never run). Receive order holds
+        within one drain; a message received during the drain may come before the last of it.
+        """
+        if self._error is not None or self._closed:
+            return 0
+        batch = []
+        try:
+            for topic in list(self.topics.values()):
+                for data, info in _take_queued(topic):
+                    batch.append((info["received_timestamp"], info["source_timestamp"], topic,
+                                  data))
+            batch.sort(key=lambda item: item[0])
+            with self._lock:
+                if self._closed:
+                    return 0
+                for log_time, publish_time, topic, data in batch:
+                    self.writer.write(topic.record, data, log_time, publish_time)
+                    topic.received += 1
+        except Exception as exc:  # noqa: BLE001 - e.g. a full disk: the loop stops
+            self._error = exc
+        return len(batch)
+
+    def poll_writer(self) -> None:
+        """Flush the open chunk if it is due (the flush timer's work, for loops without one)."""
         with self._lock:
             if not self._closed:
                 self.writer.poll()
@@ -257,6 +281,21 @@ class BagRecorder:
         return meta
 
 
+def _take_queued(topic: _Topic) -> list:
+    """Every (bytes, message info) already queued on ``topic``'s subscription."""
+    sub = topic.subscription
+    if sub is None:
+        return []
+    taken_all = []
+    handle = sub.handle
+    with handle:  # holds the handle alive; its __enter__ returns nothing
+        while True:
+            taken = handle.take_message(sub.msg_type, True)
+            if taken is None:
+                return taken_all
+            taken_all.append(taken)
+
+
 def run_recorder(options: RecorderOptions, stop: threading.Event | None = None, *,
                  log: Callable[[str], None] = _stderr, install_signal_handlers: bool = True,
                  ros_args: list[str] | None = None) -> dict:
@@ -283,19 +322,35 @@ def run_recorder(options: RecorderOptions, stop: threading.Event | None = None, 
     recorder = None
     node = None
     executor = None
+    polled = False
     try:
         overrides = [Parameter("use_sim_time", value=True)] if options.use_sim_time else []
         node = rclpy.create_node(f"ballbot_bag_recorder_{os.getpid()}", context=context,
                                  enable_rosout=False, start_parameter_services=False,
                                  parameter_overrides=overrides)
         recorder = BagRecorder(node, options, log=log)
-        executor = SingleThreadedExecutor(context=context)
-        executor.add_node(node)
         deadline = None if options.duration is None else time.monotonic() + options.duration
+        # sim time needs the executor, for the /clock subscription behind node.get_clock()
+        polled = not options.use_sim_time
+        if not polled:
+            executor = SingleThreadedExecutor(context=context)
+            executor.add_node(node)
+        next_discovery = next_flush = time.monotonic()
         while not stop.is_set():
-            if deadline is not None and time.monotonic() >= deadline:
+            now = time.monotonic()
+            if deadline is not None and now >= deadline:
                 break
-            executor.spin_once(timeout_sec=0.1)
+            if not polled:
+                executor.spin_once(timeout_sec=0.1)
+            else:
+                recorder.drain_all()
+                if now >= next_discovery:
+                    recorder.discover()
+                    next_discovery = now + options.poll_interval
+                if now >= next_flush:
+                    recorder.poll_writer()
+                    next_flush = now + max(0.05, options.flush_interval / 2)
+                stop.wait(options.take_interval)
             if recorder.error is not None:
                 exc = recorder.error
                 reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else exc
@@ -303,6 +358,8 @@ def run_recorder(options: RecorderOptions, stop: threading.Event | None = None, 
     except KeyboardInterrupt:
         pass
     finally:
+        if recorder is not None and polled:
+            recorder.drain_all()  # what arrived since the last drain belongs in the bag too
         meta = recorder.close() if recorder is not None else None
         if executor is not None:
             executor.shutdown(timeout_sec=1.0)
