@@ -48,9 +48,10 @@ from ballbot_control.nmpc.supervision import (EstimateAge, FallbackReport, Fresh
                                               GateAction, ObstacleGate, ObstacleWatch)
 from ballbot_control.reference.inputs import ReferenceInputs, ReferenceInputsConfig
 from ballbot_msgs_py import obstacle_markers, topics
+from ballbot_msgs_py.cdr import path_cdr
 from ballbot_msgs_py.config import require
 from ballbot_msgs_py.conversions import (MessageError, diagnostic_array, diagnostic_status,
-                                         parse_state, path_msg, torque_cmd_msg)
+                                         parse_state, torque_cmd_msg)
 from ballbot_msgs_py.node_runtime import run_node
 from ballbot_msgs_py.qos import DIAGNOSTICS, STREAM, qos_watch, subscribe
 from ballbot_msgs_py.stamps import NS_PER_S, to_ns
@@ -346,7 +347,7 @@ class NmpcNode(Node):
         if self.path_pub.get_subscription_count() > 0 and np.all(np.isfinite(states)):
             times = [estimate.stamp_ns + int(round(t * NS))
                      for t in self.controller.problem.node_times]
-            self.path_pub.publish(path_msg(times, states[:, 0:2], self.config.frame_id,
+            self.path_pub.publish(path_cdr(times, states[:, 0:2], self.config.frame_id,
                                            estimate.stamp_ns))
         if result.fallback != "none":
             self._warn(f"NMPC fallback '{result.fallback}' at {estimate.stamp_ns} ns: "
