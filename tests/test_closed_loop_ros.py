@@ -35,6 +35,10 @@ def test_paper_scenario_is_safe_and_reaches_the_goal(tmp_path, name):
     assert summary["collision"] is False and summary["min_clearance_m"] >= 0.0
     assert summary["final_error_m"] <= 0.1
     assert summary["max_tilt_deg"] < 20.0
+    # every step of the 750 is in the statuses' step logs, but those after the last status
+    # (the orchestrator's status period is 0.2 s: 10 steps)
+    assert 740 <= summary["nmpc_solve_ms"]["count"] <= 751
+    assert 0.0 < summary["nmpc_solve_ms"]["median"] <= summary["nmpc_solve_ms"]["max"]
 
 
 def test_without_cbf_paper_static_collides(tmp_path):

@@ -113,6 +113,28 @@ def test_solve_stats_and_diagnostics():
     assert rm.solve_stats([])["median"] is None
 
 
+def test_step_logs_give_every_step_once():
+    from ballbot_msgs_py.step_log import format_step_log, parse_step_log
+
+    steps = [(k * 20_000_000, 1.0 + k, 0.5 if k % 2 else 0.0) for k in range(25)]
+    text = format_step_log(steps)
+    assert parse_step_log(text) == steps
+    assert parse_step_log("1:2.0:0.0 bad 2:x:1 3:4.0") == [(1, 2.0, 0.0)]
+    # two statuses split the steps; each also names its own last step the old way
+    first, second = steps[:10], steps[10:]
+    records = [(first[-1][0], "/nmpc_node: cbf-nmpc",
+                {"step_log": format_step_log(first), "solve_time": "0.010"}),
+               (second[-1][0], "/nmpc_node: cbf-nmpc",
+                {"step_log": format_step_log(second), "solve_time": "0.025",
+                 "prepare_time": "0.0005"})]
+    d = rm.diagnostic_figures(records)
+    solve = [solve for _, solve, _ in steps]
+    assert d["nmpc_solve_ms"]["count"] == 25
+    assert d["nmpc_solve_ms"]["median"] == pytest.approx(np.median(solve))
+    assert d["nmpc_solve_ms"]["max"] == pytest.approx(25.0)
+    assert d["nmpc_prepare_ms"]["count"] == 12     # the steps that had a preparation
+
+
 def test_build_summary_keys_and_rtf():
     sc = _scenario([])
     stamps = np.array([0, 1_000_000_000, 2_000_000_000])

@@ -27,6 +27,7 @@ Usage (the installed defaults, model.yaml and nmpc_node.yaml, load by themselves
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import math
 import sys
@@ -55,6 +56,7 @@ from ballbot_msgs_py.conversions import (MessageError, diagnostic_array, diagnos
 from ballbot_msgs_py.node_runtime import run_node
 from ballbot_msgs_py.qos import DIAGNOSTICS, STREAM, qos_watch, subscribe
 from ballbot_msgs_py.stamps import NS_PER_S, to_ns
+from ballbot_msgs_py.step_log import STEP_LOG_KEY, STEP_LOG_LIMIT, format_step_log
 from ballbot_msgs_py.param_specs import ParamDoc, describe
 from ballbot_msgs_py.resources import config_file
 from ballbot_sim.dynamics import BallbotModel, ModelParams
@@ -189,6 +191,8 @@ class NmpcNode(Node):
         self._timer = self.create_timer(0.02, self._check_pending,
                                         clock=Clock(clock_type=ClockType.STEADY_TIME))
         self._slack_period_max = 0.0
+        # every step's timings until the next status (ballbot_msgs_py.step_log)
+        self._step_log: collections.deque = collections.deque(maxlen=STEP_LOG_LIMIT)
         # real time: start warm (the cold start's 30 SQP iterations outlast a control period)
         self.controller.warm_up(keep=config.mode == "realtime")
         cfg = self.controller.config
@@ -329,6 +333,8 @@ class NmpcNode(Node):
             result = self.controller.step(estimate, reference, obstacles, delay=freshness.delay)
             self.age.record_solve(result.solve_time)
         self.result = result
+        self._step_log.append((estimate.stamp_ns, result.solve_time * 1e3,
+                               result.prepare_time * 1e3))
         stop = self.safe_stop
         self.report.update(estimate.stamp_ns, result.fallback, result.status,
                            stop.reason() if stop.fault else "", stop.since_ns)
@@ -379,7 +385,9 @@ class NmpcNode(Node):
                        **{f"prepared_{k}": v
                           for k, v in self.controller.preparation_counts.items()},
                        "prepare_time": r.prepare_time,
-                       "stamp_ns": stamp_ns})
+                       "stamp_ns": stamp_ns,
+                       STEP_LOG_KEY: format_step_log(self._step_log)})
+        self._step_log.clear()
         values.update(self.reference.diagnostic_values())
         # publishers refused by DDS on any input (each (topic, policy) also logged once)
         values["incompatible_qos_events"] = qos_watch(self).total

@@ -277,15 +277,14 @@ def fig_torques(plt, path, wheels, cmd, title):
 
 def solve_series(diagnostics, namespace: str = ""):
     """(t (K,), solve_ms (K,)) of the controller statuses (of ``namespace`` when it has one)."""
-    from ballbot_msgs_py.analysis.run_metrics import solve_ms_of
+    from ballbot_msgs_py.analysis.run_metrics import step_samples
     rows = {}
     for stamp, name, values in diagnostics:
         low = name.lower()
         if "nmpc" not in low or (namespace and namespace.strip("/") not in name):
             continue
-        value = solve_ms_of(values)
-        if value is not None:
-            rows.setdefault(stamp, value)
+        for step, solve_ms, _ in step_samples(stamp, values):
+            rows.setdefault(step, solve_ms)
     if not rows:
         return np.zeros(0), np.zeros(0)
     s = np.array(sorted(rows))

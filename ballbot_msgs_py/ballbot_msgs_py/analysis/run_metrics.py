@@ -260,12 +260,26 @@ def solve_ms_of(values: Mapping) -> float | None:
     return None
 
 
+def step_samples(stamp: int, values: Mapping) -> list[tuple[int, float, float | None]]:
+    """``(stamp_ns, solve_ms, prepare_ms or None)`` of one controller status: every entry of its
+    step log (:mod:`ballbot_msgs_py.step_log`), else the one step the status reports."""
+    from ballbot_msgs_py.step_log import STEP_LOG_KEY, parse_step_log
+
+    if STEP_LOG_KEY in values:
+        return [(s, solve, prepare if prepare > 0 else None)
+                for s, solve, prepare in parse_step_log(values[STEP_LOG_KEY])]
+    solve = solve_ms_of(values)
+    if solve is None:
+        return []
+    prepare = _number(values.get("prepare_time"))
+    return [(stamp, solve, prepare * 1000.0 if prepare else None)]
+
+
 def diagnostic_figures(records: Sequence[tuple[int, str, Mapping]]) -> dict:
     """Solve times and counters from ``/diagnostics`` records ``(stamp_ns, name, {key: value})``.
 
-    Solve times: one sample per (status name, stamp) from the first key of :data:`SOLVE_KEYS`
-    present in a status whose name mentions ``nmpc`` (the orchestrator sets the controller's
-    diagnostics period to its control period, so every solve is seen). Fallbacks and deadline misses are
+    Solve times: one sample per (status name, step stamp) of a status whose name mentions
+    ``nmpc``: every step of its step log, or, without one, the first key of :data:`SOLVE_KEYS`. Fallbacks and deadline misses are
     cumulative counters: the last value of each status is taken, summed over statuses.
     """
     solve: dict[tuple[str, int], float] = {}
@@ -275,11 +289,10 @@ def diagnostic_figures(records: Sequence[tuple[int, str, Mapping]]) -> dict:
     prepared: dict[str, tuple[float, float]] = {}
     for stamp, name, values in records:
         if "nmpc" in name.lower():
-            value = solve_ms_of(values)
-            if value is not None:
-                solve.setdefault((name, stamp), value)
-            if _number(values.get("prepare_time")):
-                prepare.setdefault((name, stamp), _number(values["prepare_time"]) * 1000.0)
+            for step, solve_ms, prepare_ms in step_samples(stamp, values):
+                solve.setdefault((name, step), solve_ms)
+                if prepare_ms is not None:
+                    prepare.setdefault((name, step), prepare_ms)
             used, commands = _number(values.get("prepared_used")), _number(values.get("commands"))
             if used is not None and commands:
                 prepared[name] = (used, commands)

@@ -46,8 +46,10 @@ NODE_NAMES = ("sim_node", "eso_node", "nmpc_node", "obstacles_node")
 MODULES = {"sim_node": "ballbot_sim.sim_node", "eso_node": "ballbot_control.eso_node",
            "nmpc_node": "ballbot_control.nmpc_node",
            "obstacles_node": "ballbot_obstacles.obstacles_node"}
-#: The controller reports every solve (one status per control step at 50 Hz) for the summary.
-NMPC_DIAGNOSTICS_PERIOD = 0.02
+#: The controller's status period in a run [s]: each status logs every step since the last
+#: (ballbot_msgs_py.step_log), and the steps after the last status of a run are not in the
+#: summary, so shorter than the nodes' default of 1 s.
+NMPC_DIAGNOSTICS_PERIOD = 0.2
 #: Velocity factor on the other robots as obstacles (obstacles_node tracked_velocity_scale).
 TRACKED_VELOCITY_SCALE = 0.5
 DISCOVERY_RANGES = ("LOCALHOST", "SUBNET", "SYSTEM_DEFAULT", "OFF")
