@@ -14,7 +14,7 @@ nmpc_node:
                                 # fallback without a solve (realtime: catch up after a slow step)
     estimate_timeout: 0.1       # s of sim time an estimate may lag /clock (realtime) before the
                                 # LQR fallback answers it: a stale estimate is never planned on
-    obstacle_loss_timeout: 0.1  # s of sim time without obstacle messages (realtime) -> brake_and_hold;
+    obstacle_loss_timeout: 0.1  # s of sim time between an estimate and the newest obstacles (realtime) -> brake_and_hold;
                                 # lockstep: one obstacle_timeout without the message of t_k
     max_future: 1.0             # s; estimates/obstacles stamped further past /clock are dropped
     frame_id: odom              # frame of the predicted path

@@ -131,6 +131,14 @@ def _start_graph(tmp_path, probe_node: Probe, scenario: Path, duration: float, m
         "-p", f"mode:={mode}", *eso_args], tmp_path)
     if relay is not None:
         _wait_for(lambda: "delay_relay: matched" in relay.stdout_text(), 60)
+    elif mode == "realtime":
+        # the sim waits for its own peers only; in real time a controller that has not yet
+        # matched the ESO's estimates leaves the plant unbalanced from t = 0 (seen: its first
+        # estimate at t = 2.02 s, and a fall)
+        from ballbot_msgs_py import topics as tp
+        _wait_for(lambda: probe_node.node.count_publishers(tp.ESTIMATE) > 0
+                  and probe_node.node.count_subscribers(tp.ESTIMATE) >= 1, 60)
+        time.sleep(1.0)
     procs["sim"] = NodeProcess("ballbot_sim.sim_node", ROS + [
         "-p", f"duration:={duration}", "-p", f"mode:={mode}", "-p", f"initial_state:={init}",
         *sim_args], tmp_path)
@@ -223,6 +231,34 @@ def test_obstacle_node_loss_stops_holds_and_resumes(probe, node_processes, tmp_p
     assert fig.max_tilt_deg < 15.0, fig.line()
     assert clear >= 0.0, f"hit a last-known obstacle: clearance {clear:.3f} m"
     assert final_error < 0.1, f"did not resume: {final_error:.3f} m from the end of the path"
+
+
+def test_obstacle_node_loss_in_real_time_brakes_within_the_loss_timeout(probe, node_processes,
+                                                                         tmp_path):
+    """Real time. Kill obstacles_node at t = 3 s: the estimates keep coming, so the newest
+    obstacles fall behind them, and the controller brakes and holds once they are more than
+    ``obstacle_loss_timeout`` (0.1 s) older than the estimate it plans (plus a period); until
+    the kill it never does, and the robot stays upright."""
+    p = probe("fault_obstacle_loss_realtime", attacker=False)
+    procs = _start_graph(tmp_path, p, PAPER_STATIC, 6.0, mode="realtime")
+    node_processes += list(procs.values())
+    assert _wait_for(lambda: p.sim_time_ns() >= 3 * NS, 240), procs["sim"].logs()
+    procs["obstacles"].popen.send_signal(signal.SIGKILL)
+    procs["obstacles"].popen.wait()
+    with p.lock:
+        last_obstacle = max(p.markers)
+    _wait_end(procs)
+    assert procs["nmpc"].alive(), procs["nmpc"].logs()
+    losses = [int(m) for m in re.findall(r"obstacle messages lost at (\d+) ns",
+                                         procs["nmpc"].logs())]
+    assert losses, procs["nmpc"].logs()[-3000:]
+    assert losses[0] > last_obstacle, (losses, last_obstacle)        # none before the kill
+    assert losses[0] - last_obstacle <= int(0.1 * NS) + 2 * CTRL_NS, (losses, last_obstacle)
+    assert len(losses) == 1, losses                          # held: no flapping in and out
+    diags = [d for d in _nmpc_diags(p) if int(d.get("stamp_ns", "0")) > losses[0]]
+    assert diags and diags[-1].get("fallback") == "brake_and_hold", diags[-1:]
+    truth = check_truth(p, 6 * NS)
+    assert truth["max_tilt_deg"] < 20.0, truth
 
 
 def test_stale_estimate_makes_the_controller_fall_back(probe, node_processes, tmp_path):

@@ -135,7 +135,7 @@ describe(NmpcNodeConfig, {
                             "fallback without a solve", "wall s", "(0, inf)"),
     "estimate_timeout": ParamDoc("realtime: an estimate lagging /clock by more gets the LQR "
                                  "fallback", "s", "(0, inf)"),
-    "obstacle_loss_timeout": ParamDoc("realtime: without obstacle messages for this long the "
+    "obstacle_loss_timeout": ParamDoc("realtime: newest obstacles this much older than the estimate: the "
                                       "robot brakes and holds", "s", "(0, inf)"),
     "max_future": ParamDoc("estimates and obstacles stamped further past /clock are dropped",
                            "s", "(0, inf)"),
@@ -267,11 +267,13 @@ class NmpcNode(Node):
         estimate = StateEstimate(stamp, x, q3 - self.model.known_acceleration(x))
         lockstep = self.config.mode == "lockstep"
         publisher = lockstep and self.count_publishers(topics.OBSTACLES) > 0
-        # no newer obstacles for the loss timeout: against /clock in real time; in lockstep
-        # against the estimate's stamp once no obstacle publisher is left to wait for
+        # no newer obstacles for the loss timeout, judged at the estimate's stamp (in lockstep
+        # once no obstacle publisher is left to wait for). Not against /clock in real time: a
+        # graph running late as a whole has estimates and obstacles equally old, and judging
+        # them against /clock flapped brake_and_hold on and off every period until the robot
+        # fell (a soak at 592 s); an estimate's own lag is EstimateAge's to answer.
         if not lockstep or not publisher:
-            now = stamp if lockstep else self.get_clock().now().nanoseconds
-            if self.watch.check(now, stamp):
+            if self.watch.check(stamp, stamp):
                 self._log_loss(stamp)
         decision = self.gate.offer(estimate, time.monotonic_ns(),
                                    wait=publisher and not self.watch.lost)

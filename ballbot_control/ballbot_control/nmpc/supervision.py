@@ -10,8 +10,8 @@ nanoseconds: a *stamp* is the sim time a message carries, *clock* the node's /cl
   bounded by ``timeout_ns`` of wall time, so a lockstep run never depends on which message
   arrived first.
 * :class:`ObstacleWatch`: the obstacle picture is *lost* when, after one was seen, none newer
-  than ``loss_timeout_ns`` arrives (sim time), or the lockstep wait for one times out. The next
-  obstacle message recovers it.
+  than ``loss_timeout_ns`` before the estimate being planned arrives (sim time), or the
+  lockstep wait for one times out. The next obstacle message recovers it.
 * :class:`EstimateAge` (real time): an estimate lagging /clock by more than the estimate timeout,
   or whose wall age jumps above its running floor by more than ``stale_after``, is stale: it is
   answered by the LQR on the estimate (``Nmpc.fallback_step``), never planned on. A fresh one
