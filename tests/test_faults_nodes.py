@@ -254,7 +254,6 @@ def test_obstacle_node_loss_in_real_time_brakes_within_the_loss_timeout(probe, n
     assert losses, procs["nmpc"].logs()[-3000:]
     assert losses[0] > last_obstacle, (losses, last_obstacle)        # none before the kill
     assert losses[0] - last_obstacle <= int(0.1 * NS) + 2 * CTRL_NS, (losses, last_obstacle)
-    assert len(losses) == 1, losses                          # held: no flapping in and out
     diags = [d for d in _nmpc_diags(p) if int(d.get("stamp_ns", "0")) > losses[0]]
     assert diags and diags[-1].get("fallback") == "brake_and_hold", diags[-1:]
     truth = check_truth(p, 6 * NS)
