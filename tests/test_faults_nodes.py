@@ -162,6 +162,15 @@ def _obstacles_node(tmp_path, scenario: Path, name: str = "obstacles_node") -> N
         "-p", f"scenario_file:={scenario}"], tmp_path, name=name)
 
 
+def _kill_obstacles_at(p: Probe, procs: dict, t_ns: int) -> int:
+    """SIGKILL the obstacle node once sim time reaches ``t_ns``; the last obstacle stamp seen."""
+    assert _wait_for(lambda: p.sim_time_ns() >= t_ns, 240), procs["sim"].logs()
+    procs["obstacles"].popen.send_signal(signal.SIGKILL)
+    procs["obstacles"].popen.wait()
+    with p.lock:
+        return max(p.markers)
+
+
 def test_obstacle_node_loss_stops_holds_and_resumes(probe, node_processes, tmp_path,
                                                     record_property):
     """Lockstep. Kill obstacles_node at t = 3 s (robot moving along the
@@ -178,11 +187,7 @@ def test_obstacle_node_loss_stops_holds_and_resumes(probe, node_processes, tmp_p
     p = probe("fault_obstacle_loss", attacker=False)
     procs = _start_graph(tmp_path, p, PAPER_STATIC, 30.0)
     node_processes += list(procs.values())
-    assert _wait_for(lambda: p.sim_time_ns() >= 3 * NS, 240), procs["sim"].logs()
-    procs["obstacles"].popen.send_signal(signal.SIGKILL)
-    procs["obstacles"].popen.wait()
-    with p.lock:
-        last_obstacle = max(p.markers)
+    last_obstacle = _kill_obstacles_at(p, procs, 3 * NS)
     # hold for at least 4 s of sim time, then bring the obstacle picture back
     assert _wait_for(lambda: p.sim_time_ns() >= last_obstacle + 4 * NS, 120), procs["sim"].logs()
     revived = _obstacles_node(tmp_path, PAPER_STATIC, "obstacles_node_2")
@@ -242,11 +247,7 @@ def test_obstacle_node_loss_in_real_time_brakes_within_the_loss_timeout(probe, n
     p = probe("fault_obstacle_loss_realtime", attacker=False)
     procs = _start_graph(tmp_path, p, PAPER_STATIC, 6.0, mode="realtime")
     node_processes += list(procs.values())
-    assert _wait_for(lambda: p.sim_time_ns() >= 3 * NS, 240), procs["sim"].logs()
-    procs["obstacles"].popen.send_signal(signal.SIGKILL)
-    procs["obstacles"].popen.wait()
-    with p.lock:
-        last_obstacle = max(p.markers)
+    last_obstacle = _kill_obstacles_at(p, procs, 3 * NS)
     _wait_end(procs)
     assert procs["nmpc"].alive(), procs["nmpc"].logs()
     losses = [int(m) for m in re.findall(r"obstacle messages lost at (\d+) ns",
