@@ -263,6 +263,10 @@ class BagRecorder:
             if self._closed:
                 return self.writer.metadata()
             self._closed = True
+        # the bag first: an orphaned recorder has RECORDER_STOP_GRACE_S before its SIGKILL, and
+        # tearing down the subscriptions talks to DDS and need not come before the metadata (a
+        # SIGKILLed orchestrator's bag was once left without metadata.yaml, under load)
+        meta = self.writer.close()
         for timer in (self._discovery_timer, self._flush_timer):
             try:
                 self.node.destroy_timer(timer)
@@ -275,7 +279,6 @@ class BagRecorder:
                 except Exception:  # noqa: BLE001
                     pass
                 t.subscription = None
-        meta = self.writer.close()
         self.log(f"record: wrote {meta['message_count']} message(s) on "
                  f"{len(meta['topics_with_message_count'])} topic(s) to {self.options.output}")
         return meta
