@@ -42,6 +42,24 @@ def _pad(buffer: bytearray, alignment: int) -> None:
     buffer += b"\x00" * (-(len(buffer) - len(ENCAPSULATION)) % alignment)
 
 
+def path_positions(times_ns: Sequence[int], positions: Any) -> np.ndarray:
+    """A path's positions checked against its ``times_ns``, as (N, 3) [m] (z = 0 for (N, 2)).
+
+    Raises
+    ------
+    MessageError
+        On a shape that does not match ``times_ns``, or a non-finite position.
+    """
+    pos = np.asarray(positions, dtype=np.float64)
+    if pos.ndim != 2 or pos.shape[1] not in (2, 3) or pos.shape[0] != len(times_ns):
+        raise MessageError(f"path: positions of shape {pos.shape} for {len(times_ns)} times")
+    if not np.all(np.isfinite(pos)):
+        raise MessageError("path: non-finite position")
+    if pos.shape[1] == 2:
+        pos = np.column_stack([pos, np.zeros(len(pos))])
+    return pos
+
+
 def path_cdr(times_ns: Sequence[int], positions: Any, frame_id: str = ODOM_FRAME,
              stamp_ns: int = 0) -> bytes:
     """nav_msgs/Path as CDR bytes: :func:`~ballbot_msgs_py.conversions.path_msg`, serialized.
@@ -62,22 +80,17 @@ def path_cdr(times_ns: Sequence[int], positions: Any, frame_id: str = ODOM_FRAME
     MessageError
         On a shape that does not match ``times_ns``, or a non-finite position.
     """
-    pos = np.asarray(positions, dtype=np.float64)
-    if pos.ndim != 2 or pos.shape[1] not in (2, 3) or pos.shape[0] != len(times_ns):
-        raise MessageError(f"path: positions of shape {pos.shape} for {len(times_ns)} times")
-    if not np.all(np.isfinite(pos)):
-        raise MessageError("path: non-finite position")
+    pos = path_positions(times_ns, positions)
     frame = _string(frame_id)
     out = bytearray(ENCAPSULATION)
     out += _STAMP.pack(*split_ns(int(stamp_ns)))
     out += frame
     _pad(out, 4)
     out += _UINT32.pack(len(times_ns))
-    z = pos[:, 2].tolist() if pos.shape[1] == 3 else [0.0] * len(pos)
-    for t, x, y, zi in zip(times_ns, pos[:, 0].tolist(), pos[:, 1].tolist(), z):
+    for t, (x, y, z) in zip(times_ns, pos.tolist()):
         _pad(out, 4)
         out += _STAMP.pack(*split_ns(int(t)))
         out += frame
         _pad(out, 8)
-        out += _POSE.pack(x, y, zi, 0.0, 0.0, 0.0, 1.0)
+        out += _POSE.pack(x, y, z, 0.0, 0.0, 0.0, 1.0)
     return bytes(out)

@@ -32,6 +32,7 @@ from geometry_msgs.msg import PoseStamped, TransformStamped
 from nav_msgs.msg import Odometry, Path
 from sensor_msgs.msg import JointState
 
+from ballbot_msgs_py.cdr import path_positions
 from ballbot_msgs_py.errors import MessageError
 from ballbot_msgs_py.stamps import split_ns, stamp_to_ns
 from ballbot_msgs_py.topics import BASE_FRAME, COORDINATE_NAMES, ODOM_FRAME, WHEEL_NAMES
@@ -324,11 +325,7 @@ def path_msg(times_ns: Sequence[int], positions: Any, frame_id: str = ODOM_FRAME
 
     Orientations are the identity.
     """
-    pos = np.asarray(positions, dtype=np.float64)
-    if pos.ndim != 2 or pos.shape[1] not in (2, 3) or pos.shape[0] != len(times_ns):
-        raise MessageError(f"path: positions of shape {pos.shape} for {len(times_ns)} times")
-    if not np.all(np.isfinite(pos)):
-        raise MessageError("path: non-finite position")
+    pos = path_positions(times_ns, positions)
     msg = Path()
     msg.header.stamp = ns_to_stamp(stamp_ns)
     msg.header.frame_id = frame_id
@@ -336,8 +333,8 @@ def path_msg(times_ns: Sequence[int], positions: Any, frame_id: str = ODOM_FRAME
         pose = PoseStamped()
         pose.header.stamp = ns_to_stamp(t)
         pose.header.frame_id = frame_id
-        pose.pose.position.x, pose.pose.position.y = float(p[0]), float(p[1])
-        pose.pose.position.z = float(p[2]) if p.size == 3 else 0.0
+        position = pose.pose.position
+        position.x, position.y, position.z = float(p[0]), float(p[1]), float(p[2])
         pose.pose.orientation.w = 1.0
         msg.poses.append(pose)
     return msg
