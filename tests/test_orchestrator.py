@@ -120,7 +120,9 @@ def test_bad_params_file_and_options_are_refused(tmp_path):
     scenario = str(REPO / "config" / "scenarios" / "paper_static.yaml")
     for extra, expected in ((["--params", str(params)], "nmcp_node: unknown node"),
                             (["--duration", "-1"], "--duration"),
-                            (["--domain-id", "999"], "--domain-id")):
+                            (["--domain-id", "999"], "--domain-id"),
+                            (["--realtime", "--realtime-priority", "100"],
+                             "--realtime-priority")):
         res = subprocess.run(ORCH + ["run", scenario, *extra], capture_output=True, text=True,
                              timeout=60)
         assert res.returncode == 2 and expected in res.stderr, res.stderr
@@ -189,6 +191,54 @@ def test_killed_node_is_named_and_everything_stops(tmp_path, victim):
     with open(files[0], "rb") as f:
         count = sum(1 for _ in make_reader(f).iter_messages())
     assert count > 0
+
+
+@pytest.mark.ros
+def test_realtime_run_puts_the_chain_under_sched_fifo_once_it_runs(tmp_path):
+    """Read from the kernel while the run is under way: the sim, ESO, obstacle node and NMPC
+    at 50, 49, 48 and 47 (or, where FIFO is not permitted, the normal policy and a warning),
+    and summary.json says the same."""
+    import json
+
+    from tests.ros_harness import assert_no_leftovers
+    from tests.test_scheduling import _may_use_fifo
+
+    permitted = _may_use_fifo()
+    scenario = str(REPO / "config" / "scenarios" / "paper_static.yaml")
+    proc = subprocess.Popen(ORCH + ["run", scenario, "--realtime", "--duration", "3",
+                                    "--out", str(tmp_path), "--quiet"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    modules = {"sim_node": "ballbot_sim.sim_node", "eso_node": "ballbot_control.eso_node",
+               "obstacles_node": "ballbot_obstacles.obstacles_node",
+               "nmpc_node": "ballbot_control.nmpc_node"}
+    try:
+        log = tmp_path / "logs" / "sim_node.log"
+        assert _wait_for(lambda: log.exists() and "starting at t = 0" in log.read_text(), 120), \
+            "the simulator never started"
+        time.sleep(1.0)
+        seen = {}
+        for name, module in modules.items():
+            (pid,) = pids_of(module)
+            seen[name] = (os.sched_getscheduler(pid), os.sched_getparam(pid).sched_priority)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 0, err
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    if permitted:
+        expected = {"sim_node": 50, "eso_node": 49, "obstacles_node": 48, "nmpc_node": 47}
+        assert seen == {n: (os.SCHED_FIFO, p) for n, p in expected.items()}
+        assert summary["scheduling"] == {n: f"SCHED_FIFO {p}" for n, p in expected.items()}
+        assert "warning" not in err
+    else:
+        assert seen == {n: (os.SCHED_OTHER, 0) for n in modules}
+        assert "warning: the control chain runs at the normal policy" in err
+    assert summary["status"] == "completed" and summary["collision"] is False
+    time.sleep(0.3)
+    assert_no_leftovers()
 
 
 @pytest.mark.ros

@@ -10,6 +10,8 @@ import argparse
 import sys
 from collections.abc import Sequence
 
+from ballbot_msgs_py.orchestrator.scheduling import DEFAULT_REALTIME_PRIORITY
+
 
 def run_parser(prog: str = "run") -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
@@ -46,6 +48,11 @@ def run_parser(prog: str = "run") -> argparse.ArgumentParser:
                    help="give up when the graph is not running after S wall seconds, plus the "
                         "time nodes spend compiling (default %(default)g); the error names the "
                         "node and the subscription that is missing")
+    p.add_argument("--realtime-priority", type=int, default=DEFAULT_REALTIME_PRIORITY, metavar="N",
+                   help="with --realtime: run the sim, ESO, NMPC and obstacle nodes under "
+                        "SCHED_FIFO at priority N, 1..99 (default %(default)s, as ros2_control); 0 "
+                        "keeps the normal policy. Needs root, CAP_SYS_NICE or an rtprio limit; "
+                        "without it the run warns and goes on at the normal policy")
     p.add_argument("--quiet", action="store_true", help="no progress line and no summary table")
     return p
 
@@ -58,7 +65,7 @@ def run_main(argv: Sequence[str] | None = None, prog: str = "run") -> int:
         no_cbf=args.no_cbf, no_disturbance_compensation=args.no_disturbance_compensation,
         params=args.params, domain_id=args.domain_id, duration=args.duration,
         discovery_range=args.discovery_range, quiet=args.quiet, foxglove=args.foxglove,
-        start_timeout=args.start_timeout))
+        start_timeout=args.start_timeout, realtime_priority=args.realtime_priority))
 
 
 def report_parser(prog: str = "report") -> argparse.ArgumentParser:

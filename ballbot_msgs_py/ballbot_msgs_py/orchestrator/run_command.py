@@ -32,6 +32,9 @@ from pathlib import Path
 
 from ballbot_msgs_py import topics
 from ballbot_msgs_py.errors import BallbotError, ConfigError
+from ballbot_msgs_py.orchestrator import scheduling
+from ballbot_msgs_py.orchestrator.run_table import format_table
+from ballbot_msgs_py.orchestrator.scheduling import DEFAULT_REALTIME_PRIORITY
 from ballbot_msgs_py.params import read_yaml_file
 from ballbot_msgs_py.orchestrator.domains import MAX_DOMAIN_ID, acquire_domain
 from ballbot_msgs_py.orchestrator.startup import (DEFAULT_START_TIMEOUT_S, StartupDeadline,
@@ -73,6 +76,8 @@ class RunOptions:
     quiet: bool = False
     foxglove: int | None = None       # port of the Foxglove bridge, None: no bridge
     start_timeout: float = DEFAULT_START_TIMEOUT_S   # wall s to the first ground truth + compiling
+    #: SCHED_FIFO priority of the control chain in real time (0: the normal policy)
+    realtime_priority: int = DEFAULT_REALTIME_PRIORITY
 
 
 def check_params_file(path: str) -> None:
@@ -150,6 +155,11 @@ def node_argv(node: str, namespace: str, options: RunOptions, scenario_path: str
 
 #: niceness of the recorder in a run (the nodes run at the orchestrator's own)
 RECORDER_NICE = 10
+#: the processes a real-time run schedules under SCHED_FIFO (orchestrator.scheduling), each
+#: this much below --realtime-priority: short, periodic work above long work, as a driver sits
+#: above its controller. Equal priorities do not preempt each other under SCHED_FIFO, so a
+#: 2.5 ms solve would hold off the simulator's 5 ms tick on its core
+CONTROL_CHAIN = {"sim_node": 0, "eso_node": 1, "obstacles_node": 2, "nmpc_node": 3}
 
 
 #: niceness of the Foxglove bridge: a viewer must never take CPU from the control loop
@@ -239,6 +249,10 @@ def run(options: RunOptions) -> int:
         if options.domain_id is not None and not 0 <= options.domain_id <= MAX_DOMAIN_ID:
             raise ConfigError(f"--domain-id: must be in 0..{MAX_DOMAIN_ID}, "
                               f"got {options.domain_id}")
+        try:
+            scheduling.check_priority(options.realtime_priority)
+        except ValueError as exc:
+            raise ConfigError(f"--realtime-priority: {exc}") from None
         if not options.start_timeout > 0:
             raise ConfigError(f"--start-timeout: must be > 0 s, got {options.start_timeout}")
         if options.discovery_range not in DISCOVERY_RANGES:
@@ -314,6 +328,7 @@ def _run(scenario, scenario_path, duration, options, env, out_dir, log_dir, stop
     interrupted = False
     wall0 = time.monotonic()
     t_sim_start = None
+    policies: dict = {}
     deadline = StartupDeadline(options.start_timeout, sup, lambda line: _say(options, line))
     try:
         if options.bag:
@@ -328,6 +343,8 @@ def _run(scenario, scenario_path, duration, options, env, out_dir, log_dir, stop
             _say(options, f"Foxglove: open a Foxglove WebSocket connection to "
                           f"ws://127.0.0.1:{options.foxglove}")
         specs = scenario.robot_specs
+        # only in real time: a lockstep chain waits on itself, not on the wall clock
+        fifo_priority = options.realtime_priority if options.realtime else 0
 
         def start_nodes(kinds):
             for i, spec in enumerate(specs):
@@ -359,7 +376,13 @@ def _run(scenario, scenario_path, duration, options, env, out_dir, log_dir, stop
                           f"{duration:g} s of sim time, "
                           f"{'real time' if options.realtime else 'lockstep'}, ROS domain "
                           f"{options.domain_id}; logs in {log_dir}")
-            failure = _watch(monitor, sup, sim, stop, options, deadline)
+
+            def on_first_truth() -> None:
+                if fifo_priority:
+                    raise_chain(nodes, fifo_priority)
+                policies.update(chain_policies(nodes))
+
+            failure = _watch(monitor, sup, sim, stop, options, deadline, on_first_truth)
         interrupted = stop.signum is not None and failure is None
         _await_last_truth(monitor, duration if sim is not None and failure is None else None)
     finally:
@@ -379,6 +402,8 @@ def _run(scenario, scenario_path, duration, options, env, out_dir, log_dir, stop
     summary["total_wall_time_s"] = time.monotonic() - wall0
     summary["status"] = "failed" if failure else ("interrupted" if interrupted else "completed")
     summary["mode"] = "realtime" if options.realtime else "lockstep"
+    summary["scheduling"] = {name: f"{policy} {prio}" if prio else policy
+                             for name, (policy, prio) in policies.items()}
     summary["ros_domain_id"] = options.domain_id
     summary["cbf"] = not options.no_cbf
     summary["disturbance_compensation"] = not options.no_disturbance_compensation
@@ -399,6 +424,30 @@ def _run(scenario, scenario_path, duration, options, env, out_dir, log_dir, stop
                "stopped" + (", bag finalized" if options.bag else ""), file=sys.stderr)
         return EXIT_INTERRUPTED
     return EXIT_OK
+
+
+def raise_chain(children, priority: int) -> None:
+    """SCHED_FIFO ``priority`` for the control-chain processes among ``children``, with one
+    warning line when the kernel refuses (the run goes on at the normal policy)."""
+    chain = [c for c in children if c.name.rsplit("/", 1)[-1] in CONTROL_CHAIN]
+    if not all([scheduling.raise_to_fifo(c.popen.pid, chain_priority(c.name, priority))
+                for c in chain]):
+        _print(f"orchestrate.py run: warning: the control chain runs at the normal policy, not "
+               f"SCHED_FIFO {priority} (needs root, CAP_SYS_NICE or an rtprio limit; "
+               f"--realtime-priority 0 silences this)", file=sys.stderr)
+
+
+def chain_priority(name: str, priority: int) -> int:
+    """The SCHED_FIFO priority of control-chain process ``name`` under ``--realtime-priority``
+    ``priority`` (at least 1)."""
+    return max(1, priority - CONTROL_CHAIN[name.rsplit("/", 1)[-1]])
+
+
+def chain_policies(children) -> dict:
+    """``{child name: (policy, priority)}`` of the control-chain processes among ``children``,
+    read from the kernel (a refused SCHED_FIFO request is silent in the child)."""
+    return {c.name: scheduling.policy_of(c.popen.pid) for c in children
+            if c.name.rsplit("/", 1)[-1] in CONTROL_CHAIN}
 
 
 #: Wall seconds the last ground truth gets to reach the monitor once the sim has exited.
@@ -422,12 +471,16 @@ def _isatty(stream) -> bool:
         return False
 
 
-def _watch(monitor, sup, sim, stop, options, deadline) -> str | None:
+def _watch(monitor, sup, sim, stop, options, deadline, on_first_truth) -> str | None:
     """Until the simulator ends: progress line, failure detection, the start-up deadline until
-    the first ground truth."""
+    the first ground truth, then ``on_first_truth()`` once."""
     show = options.progress if options.progress is not None else _isatty(sys.stderr)
     last_print = 0.0
+    started = False
     while stop.signum is None:
+        if not started and monitor.first_truth_wall is not None:
+            started = True
+            on_first_truth()
         for child in sup.children:
             code = child.poll()
             if code is None:
@@ -447,49 +500,3 @@ def _watch(monitor, sup, sim, stop, options, deadline) -> str | None:
             last_print = now
         time.sleep(0.02)
     return None
-
-
-def _fmt(value, unit="") -> str:
-    if value is None:
-        return "n/a"
-    if isinstance(value, bool):
-        return "yes" if value else "no"
-    if isinstance(value, float):
-        return f"{value:.3f}{unit}"
-    return f"{value}{unit}"
-
-
-def format_table(summary: dict) -> str:
-    """The compact end-of-run table."""
-    solve = summary.get("nmpc_solve_ms") or {}
-    prepare = summary.get("nmpc_prepare_ms") or {}
-    eso = summary.get("eso_rmse") or {}
-    rows = [
-        ("scenario", summary["scenario"]), ("status", summary.get("status", "")),
-        ("sim / wall time", f"{_fmt(summary['sim_time_s'], ' s')} / "
-                            f"{_fmt(summary['wall_time_s'], ' s')} "
-                            f"(RTF {_fmt(summary['real_time_factor'])})"),
-        ("min clearance", _fmt(summary["min_clearance_m"], " m")),
-        ("collision", _fmt(summary["collision"])),
-        ("final error", _fmt(summary["final_error_m"], " m")),
-        ("tracking RMSE", _fmt(summary["tracking_rmse_m"], " m")),
-        ("max tilt", _fmt(summary["max_tilt_deg"], " deg")),
-        ("ESO RMSE", f"{_fmt(eso.get('angles_deg'), ' deg')}, "
-                     f"{_fmt(eso.get('rates_deg_s'), ' deg/s')}"),
-        ("NMPC solve", f"median {_fmt(solve.get('median'))} / p95 {_fmt(solve.get('p95'))} / "
-                       f"max {_fmt(solve.get('max'))} ms"),
-        ("NMPC prepared ahead", f"{_fmt(summary.get('nmpc_prepared_share'))} of the steps, "
-                                f"preparation median {_fmt(prepare.get('median'))} ms"),
-        ("fallbacks / deadline misses", f"{_fmt(summary['solver_fallbacks'])} / "
-                                        f"{_fmt(summary['deadline_misses'])}"),
-    ]
-    extra = [(f"{name} clearance / final error", f"{_fmt(robot['min_clearance_m'], ' m')} / "
-                                                   f"{_fmt(robot['final_error_m'], ' m')}")
-             for name, robot in (summary.get("robots") or {}).items()]
-    extra += [(f"{' / '.join(pair['robots'])} distance",
-               f"min {_fmt(pair['min_distance_m'], ' m')} at {_fmt(pair['at_s'], ' s')}"
-               f" (sum of radii {_fmt(pair['sum_of_radii_m'], ' m')})")
-              for pair in summary.get("robot_pairs") or ()]
-    rows[5:5] = extra
-    width = max(len(k) for k, _ in rows)
-    return "\n".join(f"  {k:<{width}}  {v}" for k, v in rows)
