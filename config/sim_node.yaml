@@ -19,6 +19,7 @@ sim_node:
     resend_timeout: 0.1       # lockstep: re-send the measurement after this long [wall s] (a
                               # start-up estimate can be lost before ESO and NMPC are matched)
     min_ground_truth_subscribers: 0   # wait for this many matched ground_truth/state subscribers (orchestrator: monitor + recorder), so no run loses its first instants
+    min_measurement_subscribers: 1  # wait for this many matched subscribers of each plant's measurement (orchestrator: the ESO + the recorder: a recorder alone let a real-time run start before its ESO had matched, which then saw nothing for 0.39 s)
     min_clock_subscribers: 0  # wait for this many matched /clock subscriptions (orchestrator: the obstacle node's two and each controller's time source), so t = 0 reaches every sim-time node
     start_timeout: 0.0        # give up if no peers after this long [wall s]; 0 = wait forever
     compile: true             # compile the RK4 integrator to C (cached in ~/.cache/ballbot)

@@ -241,6 +241,35 @@ def test_realtime_counts_deadline_misses_without_commands(tmp_path):
     assert len(ctl.measurement_stamps[""]) >= 0.6 * 200 * 0.9   # 200 Hz (sim_node.yaml), paced
 
 
+@pytest.mark.ros
+def test_realtime_start_waits_for_every_measurement_subscriber_it_needs(tmp_path):
+    """With min_measurement_subscribers 2 (the orchestrator's ESO + recorder) one matched
+    subscriber is not enough: t = 0 is held until the second matches, and both see it. A
+    recorder alone once let a real-time run start before its ESO could see the measurements."""
+    ctl = Controller(lambda t, q: np.zeros(3))
+    proc = NodeProcess("ballbot_sim.sim_node",
+                       sim_args("mode:=realtime", "duration:=0.4", "min_measurement_subscribers:=2"),
+                       tmp_path, name="sim_wait")
+    late = rclpy.create_node("test_late_measurement_subscriber")
+    late_stamps: list[int] = []
+    try:
+        end = time.monotonic() + 3.0
+        while time.monotonic() < end:
+            ctl.executor.spin_once(timeout_sec=0.05)
+        assert proc.alive(), proc.logs()[-2000:]
+        assert ctl.measurement_stamps[""] == [] and ctl.gt[""] == []
+        late.create_subscription(JointState, "ballbot/measurement",
+                                 lambda m: late_stamps.append(cv.parse_measurement(m)[0]), STREAM)
+        ctl.executor.add_node(late)
+        code = ctl.spin_until_exit(proc)
+    finally:
+        proc.stop()
+        ctl.close()
+        late.destroy_node()
+    assert code == 0, proc.logs()[-2000:]
+    assert ctl.measurement_stamps[""][0] == 0 and late_stamps[0] == 0
+
+
 @pytest.mark.parametrize("override, key", [
     ("bogus:=1", "bogus"),
     ("model.m_a:=-1.0", "model.m_a"),

@@ -366,6 +366,11 @@ class BallbotModel:
         """f_known = -M^-1 (C q_dot + G), (5,)."""
         return np.asarray(self._known_acceleration(x)).ravel()
 
+    @property
+    def known_acceleration_function(self) -> casadi.Function:
+        """``f_known(x[10]) -> (5,)`` as a CasADi function, to compile (the controller does)."""
+        return self._known_acceleration
+
     def observer_terms(self, x) -> tuple[np.ndarray, np.ndarray]:
         """(b(q), f_known(x)) in one evaluation, for the ESO's per-sample cost."""
         gain, known = self._observer_terms(x)

@@ -79,6 +79,7 @@ class SimConfig:
     start_timeout: float = 0.0
     min_ground_truth_subscribers: int = 0
     min_clock_subscribers: int = 0
+    min_measurement_subscribers: int = 1
     compile: bool = True
     scenario_file: str = ""
     model: ModelParams = field(default_factory=ModelParams)
@@ -126,6 +127,8 @@ class SimConfig:
                 f"must be >= 0, got {self.min_ground_truth_subscribers!r}")
         require(self.min_clock_subscribers >= 0, "min_clock_subscribers",
                 f"must be >= 0, got {self.min_clock_subscribers!r}")
+        require(self.min_measurement_subscribers >= 1, "min_measurement_subscribers",
+                f"must be >= 1 (the plant's ESO), got {self.min_measurement_subscribers!r}")
         require(self.start_timeout >= 0, "start_timeout",
                 f"must be >= 0 wall seconds (0 = wait forever), got {self.start_timeout!r}")
 
@@ -201,6 +204,8 @@ describe(SimConfig, {
                                              "subscribers before t = 0", "", "[0, inf)"),
     "min_clock_subscribers": ParamDoc("wait for this many /clock subscribers before t = 0", "",
                                       "[0, inf)"),
+    "min_measurement_subscribers": ParamDoc("wait for this many subscribers of each plant's "
+                                            "measurement before t = 0", "", "[1, inf)"),
     "compile": ParamDoc("compile the RK4 integrator to C (cached)"),
     "scenario_file": ParamDoc("scenario YAML whose initial state(s), robot namespaces and "
                               "disturbance replace the defaults; explicit parameters still win; "

@@ -142,7 +142,8 @@ class SimNode(Node):
     # ---- start --------------------------------------------------------------------------------
     def _peers_ready(self) -> bool:
         need = self.config.min_ground_truth_subscribers  # e.g. the recorder and the monitor
-        return all(p.get_subscription_count() > 0 for p in self._meas_pubs) and all(
+        meas = self.config.min_measurement_subscribers   # the ESO (and a recorder)
+        return all(p.get_subscription_count() >= meas for p in self._meas_pubs) and all(
             self.count_publishers(t) > 0 for t in self._cmd_topics) and all(
             p.get_subscription_count() >= need for p in self._gt_state_pubs) and (
             self._clock_pub.get_subscription_count() >= self.config.min_clock_subscribers)

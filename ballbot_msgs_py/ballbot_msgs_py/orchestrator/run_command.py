@@ -112,6 +112,9 @@ def node_argv(node: str, namespace: str, options: RunOptions, scenario_path: str
         # the monitor (and the recorder) must be matched before t = 0, or a bag or the
         # summary would start a few instants late, depending on the machine's load
         overrides.append(f"min_ground_truth_subscribers:={2 if options.bag else 1}")
+        # the ESO as well as the recorder: matched by the recorder alone, a real-time run once
+        # started before its ESO had matched the measurements and got no estimate for 0.39 s
+        overrides.append(f"min_measurement_subscribers:={2 if options.bag else 1}")
         # /clock of t = 0 must reach the obstacle node (its own subscription and its time
         # source) and each controller's time source, or the controller waits 0.5 s for the
         # obstacles of t = 0 (seen); the recorder records /clock too
