@@ -122,3 +122,27 @@ def test_precompile_cli_help_and_bad_config_dir(tmp_path):
                            str(tmp_path)], cwd=REPO, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2
     assert proc.stderr.count("\n") == 1 and proc.stderr.startswith("precompile: error: ")
+
+
+def test_buffered_call_gives_the_plain_calls_results_call_after_call():
+    """The buffer's pointers must be set again before each evaluation; a stale pointer gives
+    the previous call's result (what BufferedQp once did). The plain call is the truth."""
+    import numpy as np
+
+    from ballbot_msgs_py.codegen_cache import BufferedCall, compiled
+    from ballbot_sim.dynamics import BallbotModel
+
+    model = BallbotModel()
+    rk4 = BufferedCall(compiled(model.rk4_function))
+    known = BufferedCall(model.known_acceleration_function)       # interpreted works too
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        x = rng.normal(scale=0.2, size=10)
+        u = rng.normal(scale=2.0, size=3)
+        d = rng.normal(scale=0.5, size=5)
+        dt = float(rng.uniform(0.001, 0.02))
+        np.testing.assert_allclose(rk4(x, u, d, dt), model.rk4_step(x, u, d, dt),
+                                   rtol=1e-12, atol=1e-14)
+        np.testing.assert_array_equal(known(x), model.known_acceleration(x))
+    with pytest.raises(TypeError, match="takes 4 arguments"):
+        rk4(np.zeros(10), np.zeros(3))

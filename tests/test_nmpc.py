@@ -253,3 +253,23 @@ def test_body_rate_rows_bound_the_plan_and_keep_a_swept_robot_up():
     assert bounded["max_plan_rate"] < 5.0 + 1.0, bounded
     free = swept_robot_run(NmpcConfig(body_rate_limit=0.0))
     assert free["tilt_deg"] > 20.0 or free["fell"], free
+
+
+def test_latency_prediction_is_the_models_rk4_step_plus_the_disturbance(free_controller):
+    """``predict`` (compiled, through buffers) against the model's interpreted RK4 step with the
+    last command held and ``d_hat`` integrated as a constant acceleration; and the compiled
+    known acceleration against the model's own."""
+    rng = np.random.default_rng(11)
+    for _ in range(10):
+        x0 = rng.normal(scale=0.1, size=10)
+        d_hat = rng.normal(scale=0.3, size=5)
+        delay = float(rng.uniform(0.001, 0.01))
+        free_controller.u_last = rng.normal(scale=1.0, size=3)
+        expected = MODEL.rk4_step(x0, free_controller.u_last, None, delay)
+        expected[:5] += 0.5 * delay ** 2 * d_hat
+        expected[5:] += delay * d_hat
+        np.testing.assert_allclose(free_controller.predict(x0, d_hat, delay), expected,
+                                   rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(free_controller.known_acceleration(x0),
+                                   MODEL.known_acceleration(x0), rtol=1e-12, atol=1e-14)
+    free_controller.u_last = np.zeros(3)

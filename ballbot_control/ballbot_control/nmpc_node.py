@@ -264,7 +264,7 @@ class NmpcNode(Node):
             self._warn(f"dropped out-of-order estimate at {stamp} ns (last {self.last[0]} ns)")
             return
         x = np.concatenate([q, qd])
-        estimate = StateEstimate(stamp, x, q3 - self.model.known_acceleration(x))
+        estimate = StateEstimate(stamp, x, q3 - self.controller.known_acceleration(x))
         lockstep = self.config.mode == "lockstep"
         publisher = lockstep and self.count_publishers(topics.OBSTACLES) > 0
         # no newer obstacles for the loss timeout, judged at the estimate's stamp (in lockstep
@@ -333,6 +333,12 @@ class NmpcNode(Node):
             result = self.controller.fallback_step(estimate, freshness.reason)
         else:
             result = self.controller.step(estimate, reference, obstacles, delay=freshness.delay)
+        # the command first: everything below is bookkeeping the plant need not wait for
+        cmd = torque_cmd_msg(estimate.stamp_ns, result.u)
+        self.cmd_pub.publish(cmd)
+        self.last = (estimate.stamp_ns, cmd)
+        self.counts["commands"] += 1
+        if not freshness.stale:
             self.age.record_solve(result.solve_time)
         self.result = result
         self._step_log.append((estimate.stamp_ns, result.solve_time * 1e3,
@@ -343,10 +349,6 @@ class NmpcNode(Node):
         if math.isfinite(result.slack_max) and result.slack_max > 1e-6:
             self.counts["slack_steps"] += 1
             self._slack_period_max = max(self._slack_period_max, result.slack_max)
-        cmd = torque_cmd_msg(estimate.stamp_ns, result.u)
-        self.cmd_pub.publish(cmd)
-        self.last = (estimate.stamp_ns, cmd)
-        self.counts["commands"] += 1
         # the next step's QP while the plant runs: its estimate then waits for the QP alone
         self.controller.prepare(estimate.stamp_ns + self.period_ns
                                 + int(round(freshness.delay * NS)), reference, obstacles)

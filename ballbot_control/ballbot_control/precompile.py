@@ -6,7 +6,9 @@ defaults (``model.yaml``, ``sim_node.yaml``, ``nmpc_node.yaml``):
 * the simulator's RK4 over one control period (lockstep) and one measurement period (real
   time) with the paper's disturbance, and over one control period without disturbance;
 * the ESO's two model evaluations;
-* the NMPC's stage function with the CBF (the default) and without it (``--no-cbf``).
+* the NMPC's stage function with the CBF (the default) and without it (``--no-cbf``), and
+  the two model evaluations between an estimate and its command (the latency compensation's
+  RK4 step, the known acceleration).
 
 They land in ``${XDG_CACHE_HOME:-~/.cache}/ballbot`` (:mod:`ballbot_msgs_py.codegen_cache`), so
 the first ``make demo`` or node start-up loads them instead of compiling for tens of seconds.
@@ -59,8 +61,9 @@ def default_jobs(directory: Path | None = None) -> list[tuple[str, int, Callable
         ("sim RK4, paper disturbance (control and measurement period)", 2, sim_job("paper", (1, 0))),
         ("sim RK4, no disturbance (control period)", 1, sim_job("none", (1,))),
         ("ESO model evaluations", 2, lambda: ExtendedStateObserver(model, EsoConfig())),
-        ("NMPC stage function with the CBF", 1, lambda: Nmpc(nmpc.replace(compile=True), model)),
-        ("NMPC stage function without the CBF (--no-cbf)", 1,
+        ("NMPC stage function with the CBF, and its two model evaluations", 3,
+         lambda: Nmpc(nmpc.replace(compile=True), model)),
+        ("NMPC stage function without the CBF (--no-cbf)", 3,
          lambda: Nmpc(nmpc.replace(compile=True, use_cbf=False), model)),
     ]
 

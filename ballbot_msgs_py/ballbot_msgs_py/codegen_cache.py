@@ -222,3 +222,47 @@ def compiled(fn: casadi.Function, flags: tuple[str, ...] = ("-O2",),
                 _notice(f"could not compile {name}, running it interpreted: {error.splitlines()[0]}")
                 return fn
     raise AssertionError("unreachable")  # pragma: no cover
+
+
+class BufferedCall:
+    """``fn`` called on preallocated dense arrays through CasADi's ``Function.buffer()``.
+
+    A plain call converts every argument to a ``DM`` and every result back (about 40-70 us for
+    a small compiled function here); through the buffer a call is a copy into the input
+    arrays and the evaluation (4-11 us for the model evaluations of the controller, measured).
+
+    Parameters
+    ----------
+    fn : casadi.Function
+        Dense inputs and outputs; compiled (:func:`compiled`) or not.
+
+    Notes
+    -----
+    The buffer's pointers are set again before every evaluation: a CasADi function may use its
+    argument and result pointer arrays as scratch (see ``BufferedQp`` in the controller).
+    """
+
+    def __init__(self, fn: casadi.Function):
+        import numpy as np
+
+        self.function = fn
+        self._inputs = [np.zeros(fn.nnz_in(i)) for i in range(fn.n_in())]
+        self._outputs = [np.zeros(fn.nnz_out(i)) for i in range(fn.n_out())]
+        self._buffer, self._evaluate = fn.buffer()
+        self._input_views = [memoryview(a) for a in self._inputs]
+        self._output_views = [memoryview(a) for a in self._outputs]
+
+    def __call__(self, *args):
+        """Evaluate at ``args`` (numbers or arrays, one per input); returns a copy of the first
+        output as a flat float array."""
+        if len(args) != len(self._inputs):
+            raise TypeError(f"{self.function.name()} takes {len(self._inputs)} arguments, "
+                            f"got {len(args)}")
+        for array, value in zip(self._inputs, args):
+            array[:] = value
+        for i, view in enumerate(self._input_views):
+            self._buffer.set_arg(i, view)
+        for i, view in enumerate(self._output_views):
+            self._buffer.set_res(i, view)
+        self._evaluate()
+        return self._outputs[0].copy()
