@@ -301,9 +301,11 @@ class ReferenceManager:
         xy, yaw_est = q[0:2].copy(), float(q[4])
         t_s = t_ns / NS_PER_S
         events: list[ReferenceEvent] = []
-        yaw = float(self.source.sample([t_s])[0, 4]) if self.source is not None else yaw_est
         pending, self._pending = self._pending, None
         if pending is not None:
+            # the active reference's yaw anchors the new one; sampled only then, since this
+            # runs between every estimate and its command
+            yaw = float(self.source.sample([t_s])[0, 4]) if self.source is not None else yaw_est
             self._apply(pending, t_ns, xy, yaw, yaw_est, events)
         if self.source is None:
             self._switch(HOLD, HoldPosition(xy, yaw_est), t_ns, events,
