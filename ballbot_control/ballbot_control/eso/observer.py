@@ -237,12 +237,15 @@ class ExtendedStateObserver:
     def __init__(self, model, config: EsoConfig | None = None, compile_functions: bool = True):
         self.config = config or EsoConfig()
         self.model = model
+        from ballbot_msgs_py.codegen_cache import BufferedCall, compiled
+
         bu, f_known = _model_functions(model)
         if compile_functions:
-            from ballbot_msgs_py.codegen_cache import compiled
             bu, f_known = compiled(bu), compiled(f_known)
-        self._bu = bu
-        self._f_known = f_known
+        # called through buffers: a plain call's conversions cost more than the evaluation,
+        # and this runs for every measurement (200 Hz)
+        self._bu = BufferedCall(bu)
+        self._f_known = BufferedCall(f_known)
         self._cache: OrderedDict[int, Discretization] = OrderedDict()
         self.discretization(self.config.sample_period)
         self._z: np.ndarray | None = None  # (3, 5): rows q1, q2, q3
