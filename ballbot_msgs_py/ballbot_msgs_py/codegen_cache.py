@@ -224,6 +224,19 @@ def compiled(fn: casadi.Function, flags: tuple[str, ...] = ("-O2",),
     raise AssertionError("unreachable")  # pragma: no cover
 
 
+def point_buffer(buffer, inputs, outputs) -> None:
+    """Point a CasADi ``Function.buffer()`` at the memoryviews ``inputs`` and ``outputs`` again.
+
+    Do it before every evaluation: a CasADi function may use its argument and result pointer
+    arrays as scratch (hpipm's does: a buffer pointed once solved its second QP from wrong
+    data, measured), so they are stale after a call.
+    """
+    for i, view in enumerate(inputs):
+        buffer.set_arg(i, view)
+    for i, view in enumerate(outputs):
+        buffer.set_res(i, view)
+
+
 class BufferedCall:
     """``fn`` called on preallocated dense arrays through CasADi's ``Function.buffer()``.
 
@@ -238,8 +251,7 @@ class BufferedCall:
 
     Notes
     -----
-    The buffer's pointers are set again before every evaluation: a CasADi function may use its
-    argument and result pointer arrays as scratch (see ``BufferedQp`` in the controller).
+    The buffer's pointers are set again before every evaluation (:func:`point_buffer`).
     """
 
     def __init__(self, fn: casadi.Function):
@@ -260,9 +272,6 @@ class BufferedCall:
                             f"got {len(args)}")
         for array, value in zip(self._inputs, args):
             array[:] = value
-        for i, view in enumerate(self._input_views):
-            self._buffer.set_arg(i, view)
-        for i, view in enumerate(self._output_views):
-            self._buffer.set_res(i, view)
+        point_buffer(self._buffer, self._input_views, self._output_views)
         self._evaluate()
         return self._outputs[0].copy()

@@ -25,6 +25,8 @@ from __future__ import annotations
 import casadi
 import numpy as np
 
+from ballbot_msgs_py.codegen_cache import point_buffer
+
 #: Plugins that need the stage-wise layout (they read its stage structure).
 STAGE_WISE_PLUGINS = ("hpipm",)
 #: The plugin that answers a QP a stage-wise plugin fails.
@@ -134,16 +136,6 @@ class BufferedQp:
         self._data_args = [memoryview(self.w), memoryview(self.p)]
         self._data_results = [memoryview(self.args[name]) for name in self._DATA]
 
-    @staticmethod
-    def _point(buffer, args, results) -> None:
-        """Point ``buffer`` at the arrays again before each call: a CasADi function may use its
-        argument and result pointer arrays as scratch (hpipm's does: a buffer pointed once
-        solved its second QP from wrong data, measured), so they are stale after a call."""
-        for i, view in enumerate(args):
-            buffer.set_arg(i, view)
-        for i, view in enumerate(results):
-            buffer.set_res(i, view)
-
     def set_parameters(self, p: np.ndarray) -> None:
         """The parameter vector of the following :meth:`solve` calls."""
         self.p[:] = p
@@ -164,7 +156,7 @@ class BufferedQp:
     def prepare(self, w: np.ndarray) -> None:
         """The QP's data at the iterate ``w`` (the compiled data call), into the QP's inputs."""
         self.w[:] = w
-        self._point(self._data_buffer, self._data_args, self._data_results)
+        point_buffer(self._data_buffer, self._data_args, self._data_results)
         self._data_eval()
 
     def feedback(self, fixed_bounds: slice | None = None, fixed_value=None):
@@ -177,7 +169,7 @@ class BufferedQp:
         if fixed_bounds is not None:
             self.args["lbx"][fixed_bounds] = fixed_value
             self.args["ubx"][fixed_bounds] = fixed_value
-        self._point(self._qp_buffer, self._qp_args, self._qp_results)
+        point_buffer(self._qp_buffer, self._qp_args, self._qp_results)
         self._qp_eval()
         stats = self._qp_buffer.stats()
         x = self.results["x"]
