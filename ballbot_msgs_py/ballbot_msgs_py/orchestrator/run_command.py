@@ -432,9 +432,8 @@ def _run(scenario, scenario_path, duration, options, env, out_dir, log_dir, stop
 def raise_chain(children, priority: int) -> None:
     """SCHED_FIFO ``priority`` for the control-chain processes among ``children``, with one
     warning line when the kernel refuses (the run goes on at the normal policy)."""
-    chain = [c for c in children if c.name.rsplit("/", 1)[-1] in CONTROL_CHAIN]
     if not all([scheduling.raise_to_fifo(c.popen.pid, chain_priority(c.name, priority))
-                for c in chain]):
+                for c in _chain(children)]):
         _print(f"orchestrate.py run: warning: the control chain runs at the normal policy, not "
                f"SCHED_FIFO {priority} (needs root, CAP_SYS_NICE or an rtprio limit; "
                f"--realtime-priority 0 silences this)", file=sys.stderr)
@@ -449,8 +448,12 @@ def chain_priority(name: str, priority: int) -> int:
 def chain_policies(children) -> dict:
     """``{child name: (policy, priority)}`` of the control-chain processes among ``children``,
     read from the kernel (a refused SCHED_FIFO request is silent in the child)."""
-    return {c.name: scheduling.policy_of(c.popen.pid) for c in children
-            if c.name.rsplit("/", 1)[-1] in CONTROL_CHAIN}
+    return {c.name: scheduling.policy_of(c.popen.pid) for c in _chain(children)}
+
+
+def _chain(children) -> list:
+    """The control-chain processes among ``children`` (any robot's namespace)."""
+    return [c for c in children if c.name.rsplit("/", 1)[-1] in CONTROL_CHAIN]
 
 
 #: Wall seconds the last ground truth gets to reach the monitor once the sim has exited.

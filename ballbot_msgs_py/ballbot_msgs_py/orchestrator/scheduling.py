@@ -20,7 +20,6 @@ limit) it returns False and the run says so. The kernel's real-time throttling
 from __future__ import annotations
 
 import os
-from collections.abc import Callable
 
 __all__ = ["DEFAULT_REALTIME_PRIORITY", "MAX_PRIORITY", "check_priority", "policy_of",
            "raise_to_fifo"]
