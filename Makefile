@@ -29,6 +29,9 @@ $(STAMP): requirements.txt $(foreach p,$(PACKAGES),$(p)/setup.py) $(wildcard too
 	bash tools/tf2_msgs/build.sh $(VENV) build/tf2_msgs
 	$(PY) -m pip uninstall --quiet -y ballbot 2>/dev/null || true
 	$(foreach p,$(PACKAGES),$(PY) -m pip install --quiet --no-deps --config-settings editable_mode=compat -e ./$(p) &&) true
+	@# hpipm + BLASFEO built for AVX2/FMA, which the NMPC calls directly (hpipm_binding auto);
+	@# without them it calls CasADi's plugin, so a failure here only costs speed
+	$(PY) -m ballbot_control.install_hpipm || echo "note: hpipm libraries not installed; the NMPC uses CasADi's hpipm plugin"
 	@# Compile the CasADi functions of a default run into the user's cache (XDG_CACHE_HOME/ballbot)
 	@# now, so the first run does not wait for the compiler; a failure only costs that wait later.
 	$(PY) -m ballbot_control.precompile || echo "note: precompile failed; nodes compile on first use"

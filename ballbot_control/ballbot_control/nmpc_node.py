@@ -197,9 +197,15 @@ class NmpcNode(Node):
         self.controller.warm_up(keep=config.mode == "realtime")
         cfg = self.controller.config
         self.get_logger().info(
-            f"NMPC {cfg.solver}/{cfg.qp_solver}, horizon {cfg.horizon:g} s in {cfg.stages} x "
+            f"NMPC {cfg.solver}/{cfg.qp_solver} ({self._qp_binding()}), "
+            f"horizon {cfg.horizon:g} s in {cfg.stages} x "
             f"{cfg.step:g} s, control {config.control_rate:g} Hz, cbf {cfg.use_cbf}, "
             f"disturbance compensation {cfg.use_disturbance_compensation}, {config.mode}")
+
+    def _qp_binding(self) -> str:
+        """``direct`` or ``casadi`` (how hpipm is called), else the QP plugin's or solver's name."""
+        backend = getattr(self.controller.solver, "backend", None)
+        return backend.binding if backend is not None else self.controller.config.solver
 
     def _warn(self, text: str) -> None:
         self.get_logger().warning(text, throttle_duration_sec=1.0)
@@ -385,6 +391,8 @@ class NmpcNode(Node):
                        "fallback_count": r.fallback_count, "solver": self.controller.config.solver,
                        # QPs that hpipm did not solve and piqp answered (stage-wise layout)
                        "qp_backup_solves": getattr(self.controller.solver, "backup_solves", 0),
+                       # how hpipm is called: direct (ctypes, AVX2 BLASFEO) or casadi
+                       "qp_binding": self._qp_binding(),
                        # steps answered by the QP prepared a period ahead, and why not the rest
                        **{f"prepared_{k}": v
                           for k, v in self.controller.preparation_counts.items()},

@@ -11,13 +11,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ballbot_control.nmpc.hpipm_direct import MODE_CODES
 from ballbot_control.nmpc.solvers import SOLVERS
 from ballbot_msgs_py.config import require
 from ballbot_msgs_py.param_specs import ParamDoc, describe
 
 QP_SOLVERS = ("osqp", "qpoases", "hpipm", "qrqp", "daqp", "piqp", "proxqp")
 #: hpipm's preset modes, fastest first (hpipm's ``d_ocp_qp_ipm_arg_set_default``)
-HPIPM_MODES = ("speed_abs", "speed", "balance", "robust")
+HPIPM_MODES = tuple(MODE_CODES)
+#: how the real-time iterations call hpipm (ballbot_control.nmpc.hpipm_direct)
+HPIPM_BINDINGS = ("auto", "direct", "casadi")
 
 
 @dataclass(frozen=True)
@@ -38,6 +41,10 @@ class NmpcConfig:
     #: iterations stop on the complementarity gap alone): the QP 9-25 % faster than "speed",
     #: the same collisions, falls and speed excursions on the safety screen (docs/PERFORMANCE.md)
     hpipm_mode: str = "speed_abs"
+    #: "direct": hpipm and a BLASFEO built for AVX2 + FMA, called through ctypes with every
+    #: object created once; "casadi": CasADi's plugin (generic BLASFEO, objects per call);
+    #: "auto": direct where its library loads (docs/PERFORMANCE.md, "hpipm called directly")
+    hpipm_binding: str = "auto"
     sqp_iterations: int = 1
     initial_sqp_iterations: int = 30
     max_iter: int = 200
@@ -124,6 +131,8 @@ class NmpcConfig:
                 f"must be one of {list(QP_SOLVERS)}, got {self.qp_solver!r}")
         require(self.hpipm_mode in HPIPM_MODES, "hpipm_mode",
                 f"must be one of {list(HPIPM_MODES)}, got {self.hpipm_mode!r}")
+        require(self.hpipm_binding in HPIPM_BINDINGS, "hpipm_binding",
+                f"must be one of {list(HPIPM_BINDINGS)}, got {self.hpipm_binding!r}")
         require(self.sqp_iterations >= 0, "sqp_iterations", f"must be >= 0, got {self.sqp_iterations}")
         require(self.initial_sqp_iterations >= 0, "initial_sqp_iterations",
                 f"must be >= 0, got {self.initial_sqp_iterations}")
@@ -205,6 +214,8 @@ describe(NmpcConfig, {
     "solver": ParamDoc("sqp_rti (real-time iterations) or ipopt (the reference)"),
     "qp_solver": ParamDoc("QP solver of the RTI: " + ", ".join(QP_SOLVERS)),
     "hpipm_mode": ParamDoc("hpipm's preset: " + ", ".join(HPIPM_MODES) + " (fastest first)"),
+    "hpipm_binding": ParamDoc("how hpipm is called: auto (direct where its library loads), "
+                              "direct (AVX2 BLASFEO through ctypes) or casadi (CasADi's plugin)"),
     "sqp_iterations": ParamDoc("Gauss-Newton SQP iterations per control step", "", "[0, inf)"),
     "initial_sqp_iterations": ParamDoc("SQP iterations of the first (cold) step", "",
                                        "[0, inf)"),

@@ -25,6 +25,7 @@ from __future__ import annotations
 import casadi
 import numpy as np
 
+from ballbot_control.nmpc import hpipm_direct
 from ballbot_msgs_py.codegen_cache import point_buffer
 
 #: Plugins that need the stage-wise layout (they read its stage structure).
@@ -67,10 +68,16 @@ class QpBackend:
         ``n_w`` and ``structure`` (dict of the stage structure, or None).
     hpipm_mode : str
         hpipm's preset (``speed_abs``, ``speed``, ``balance``, ``robust``).
+    hpipm_binding : str
+        How :class:`BufferedQp` calls hpipm: ``direct`` (:mod:`~ballbot_control.nmpc.hpipm_direct`;
+        an error if that library cannot be loaded), ``casadi`` (CasADi's plugin) or ``auto``
+        (direct where it loads, else CasADi's). Plain calls (:meth:`solve`) always use the plugin.
     """
 
-    def __init__(self, plugin: str, layout, hpipm_mode: str = "speed_abs"):
+    def __init__(self, plugin: str, layout, hpipm_mode: str = "speed_abs",
+                 hpipm_binding: str = "auto"):
         self.plugin = plugin
+        self.hpipm_mode = hpipm_mode
         self.n_g, self.n_w = layout.n_g, layout.n_w
         pattern = {"h": layout.hessian.sparsity(), "a": layout.a_sparsity}
         structure = layout.structure if plugin in STAGE_WISE_PLUGINS else None
@@ -82,6 +89,15 @@ class QpBackend:
                                           plugin_options(BACKUP_PLUGIN, None))
         #: QPs the backup solved because the plugin failed
         self.backup_solves = 0
+        #: the directly called hpipm library (None: CasADi's plugin)
+        self.direct_library = None
+        if plugin == "hpipm" and hpipm_binding != "casadi":
+            self.direct_library = hpipm_direct.load()
+            if self.direct_library is None and hpipm_binding == "direct":
+                raise ValueError("hpipm_binding 'direct': " + hpipm_direct.unavailable_reason())
+        #: which binding the buffered calls use: "direct", "casadi" or the plugin's name
+        self.binding = "direct" if self.direct_library is not None else (
+            "casadi" if plugin == "hpipm" else plugin)
 
     def solve(self, args: dict):
         """One QP (``h, g, a, lba, uba, lbx, ubx, x0, lam_a0, lam_x0``); returns (solution, stats)."""
@@ -122,7 +138,13 @@ class BufferedQp:
     def __init__(self, backend: QpBackend, layout, qp_function: casadi.Function):
         self.backend = backend
         qp = backend.qp
-        self.args = {name: np.zeros(qp.nnz_in(name)) for name in qp.name_in()}
+        # every input is a view of one array (plus a last entry that stays 0), so that the
+        # direct hpipm call gathers its stage matrices from it in one numpy.take
+        sizes = [qp.nnz_in(name) for name in qp.name_in()]
+        starts = np.concatenate([[0], np.cumsum(sizes)]).astype(int)
+        self.flat = np.zeros(int(starts[-1]) + 1)
+        self.args = {name: self.flat[starts[i]:starts[i + 1]]
+                     for i, name in enumerate(qp.name_in())}
         self.results = {name: np.zeros(qp.nnz_out(name)) for name in qp.name_out()}
         self.args["h"][:] = np.asarray(layout.hessian.nonzeros(), dtype=float)
         self._qp_buffer, self._qp_eval = qp.buffer()
@@ -135,6 +157,13 @@ class BufferedQp:
         self._data_buffer, self._data_eval = qp_function.buffer()
         self._data_args = [memoryview(self.w), memoryview(self.p)]
         self._data_results = [memoryview(self.args[name]) for name in self._DATA]
+        self.direct = None
+        if backend.direct_library is not None:
+            offsets = {name: int(starts[i]) for i, name in enumerate(qp.name_in())}
+            offsets["zero"] = int(starts[-1])
+            self.direct = hpipm_direct.DirectHpipm(
+                backend.direct_library, layout.structure, qp.sparsity_in("h"),
+                qp.sparsity_in("a"), offsets, backend.hpipm_mode)
 
     def set_parameters(self, p: np.ndarray) -> None:
         """The parameter vector of the following :meth:`solve` calls."""
@@ -169,9 +198,13 @@ class BufferedQp:
         if fixed_bounds is not None:
             self.args["lbx"][fixed_bounds] = fixed_value
             self.args["ubx"][fixed_bounds] = fixed_value
-        point_buffer(self._qp_buffer, self._qp_args, self._qp_results)
-        self._qp_eval()
-        stats = self._qp_buffer.stats()
+        if self.direct is not None:
+            stats = self.direct.solve(self.flat, self.results["x"], self.results["lam_a"],
+                                      self.results["lam_x"])
+        else:
+            point_buffer(self._qp_buffer, self._qp_args, self._qp_results)
+            self._qp_eval()
+            stats = self._qp_buffer.stats()
         x = self.results["x"]
         if self.backend.backup_qp is not None and (
                 not stats.get("success", False) or not np.all(np.isfinite(x))):

@@ -286,7 +286,7 @@ class RtiSolver:
         taus = casadi.DM(pr.node_times[:-1]).T
         dts = casadi.DM(pr.dts).T
         self.h = self.layout.hessian
-        self.backend = QpBackend(cfg.qp_solver, self.layout, cfg.hpipm_mode)
+        self.backend = QpBackend(cfg.qp_solver, self.layout, cfg.hpipm_mode, cfg.hpipm_binding)
         self.iterations = cfg.sqp_iterations
         self.initial_iterations = cfg.initial_sqp_iterations
         self.lam_a = np.zeros(self.layout.n_g)
