@@ -11,9 +11,12 @@ load and caches hit them alike. Variants (all sqp_rti/hpipm on the stage-wise la
   called plainly (CasADi converts each argument and result);
 * ``+ buffered QP``: the same arrays written into the QP's input buffers, the QP called
   through ``Function.buffer()``;
-* ``+ prepared ahead`` (the default in nmpc_node): the same, with each step's QP prepared
-  after the previous command (``Nmpc.prepare``), so the step times only the feedback phase;
-  the preparation's own time is reported beside it.
+* ``+ prepared ahead``: the same, with each step's QP prepared after the previous command
+  (``Nmpc.prepare``), so the step times only the feedback phase; the preparation's own time is
+  reported beside it;
+* ``+ hpipm direct`` (the default in nmpc_node where its library loads): the same, with hpipm
+  called directly on a BLASFEO built for AVX2 + FMA (``hpipm_binding: direct``,
+  ``ballbot_control.nmpc.hpipm_direct``). The variants above call CasADi's plugin.
 
 Per variant and horizon: the step's CPU time (``time.thread_time``) and wall time, median and
 p95 over the steps after the cold first one, and the largest first-torque difference to the
@@ -23,6 +26,7 @@ step. Benchmarks measure; they never assert.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import time
 
@@ -38,6 +42,8 @@ from tests import nmpc_closed_loop as cl
 
 #: the variant that prepares each step's QP after the previous command
 PREPARED = "+ prepared ahead"
+#: the same, with hpipm called directly
+DIRECT = "+ hpipm direct"
 
 
 def _unbuffered(solver: RtiSolver) -> None:
@@ -59,13 +65,19 @@ def _unbuffered(solver: RtiSolver) -> None:
 
 
 def variants(cfg: NmpcConfig, model: BallbotModel) -> dict[str, Nmpc]:
-    """The reference controller first, then each lever added."""
-    reference = Nmpc(cfg, model)
-    reference.solver = RtiSolver(reference.problem, cfg, reference.solver.layout, fused=False)
-    one_call = Nmpc(cfg, model)
+    """The reference controller first, then each lever added (the direct call where its
+    library loads)."""
+    plugin = dataclasses.replace(cfg, hpipm_binding="casadi")
+    reference = Nmpc(plugin, model)
+    reference.solver = RtiSolver(reference.problem, plugin, reference.solver.layout, fused=False)
+    one_call = Nmpc(plugin, model)
     _unbuffered(one_call.solver)
-    return {"reference": reference, "one compiled call": one_call,
-            "+ buffered QP": Nmpc(cfg, model), PREPARED: Nmpc(cfg, model)}
+    out = {"reference": reference, "one compiled call": one_call,
+           "+ buffered QP": Nmpc(plugin, model), PREPARED: Nmpc(plugin, model)}
+    direct = Nmpc(dataclasses.replace(cfg, hpipm_binding="auto"), model)
+    if direct.solver.backend.binding == "direct":
+        out[DIRECT] = direct
+    return out
 
 
 def lockstep(controllers: dict[str, Nmpc], model, duration: float) -> dict:
@@ -95,7 +107,7 @@ def lockstep(controllers: dict[str, Nmpc], model, duration: float) -> dict:
             du[name] = max(du[name], float(np.max(np.abs(out[name].u - out[names[0]].u))))
             fallbacks[name] = out[name].fallback_count
         for name in order:
-            if name == PREPARED:
+            if name in (PREPARED, DIRECT):
                 c0 = time.thread_time()
                 controllers[name].prepare(t_ns + cl.CONTROL_NS, ref, seen)
                 prep_cpu[name].append(time.thread_time() - c0)
