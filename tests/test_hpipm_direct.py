@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from pathlib import Path
 
 import casadi
 import numpy as np
@@ -133,6 +134,16 @@ def test_without_the_library_auto_uses_the_plugin_and_direct_says_why(model, tmp
     assert Nmpc(NmpcConfig(hpipm_binding="auto"), model).solver.backend.binding == "casadi"
     with pytest.raises(ValueError, match="hpipm_binding 'direct': .*missing"):
         Nmpc(NmpcConfig(hpipm_binding="direct"), model)
+
+
+def test_the_library_is_looked_for_in_the_prefix_then_the_users_data_dir(tmp_path, monkeypatch):
+    monkeypatch.delenv(hpipm_direct.LIBRARY_DIR_ENV, raising=False)
+    monkeypatch.setenv("XDG_DATA_HOME", str(tmp_path))
+    prefix_dir, user_dir = hpipm_direct.candidate_dirs()
+    assert prefix_dir == Path(sys.prefix) / "opt" / "hpipm"
+    assert user_dir == tmp_path / "ballbot" / "hpipm"
+    monkeypatch.setenv(hpipm_direct.LIBRARY_DIR_ENV, str(tmp_path / "elsewhere"))
+    assert hpipm_direct.library_dir() == tmp_path / "elsewhere"
 
 
 def test_the_cpu_check_reads_the_flags_line():

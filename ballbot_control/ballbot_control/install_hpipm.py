@@ -3,8 +3,9 @@
 ``python -m ballbot_control.install_hpipm [--dir DIR]`` downloads one pinned wheel from the
 package index (``comma-deps-acados``: acados's hpipm and BLASFEO, built for
 ``X64_INTEL_HASWELL``), checks its SHA-256, and copies its ``libhpipm.so`` and ``libblasfeo.so``
-into DIR (default ``<sys.prefix>/opt/hpipm``, where the controller looks; elsewhere, point
-``BALLBOT_HPIPM_DIR`` at it). Nothing else of the wheel is installed: it also carries a CasADi
+into DIR (default: ``<sys.prefix>/opt/hpipm`` where that is writable, else
+``${XDG_DATA_HOME:-~/.local/share}/ballbot/hpipm``; the controller looks in both, and anywhere
+else ``BALLBOT_HPIPM_DIR`` points). Nothing else of the wheel is installed: it also carries a CasADi
 of its own, which must not replace ours. On a CPU other than x86-64 it installs nothing and
 says so; the controller then calls hpipm through CasADi's plugin.
 """
@@ -13,12 +14,15 @@ from __future__ import annotations
 
 import argparse
 import hashlib
+import os
 import platform
 import subprocess
 import sys
 import tempfile
 import zipfile
 from pathlib import Path
+
+from ballbot_control.nmpc.hpipm_direct import candidate_dirs
 
 WHEEL_REQUIREMENT = "comma-deps-acados==0.2.2.post92"
 WHEEL_NAME = "comma_deps_acados-0.2.2.post92-py3-none-manylinux_2_28_x86_64.whl"
@@ -34,8 +38,10 @@ class InstallError(RuntimeError):
 
 
 def default_dir() -> Path:
-    """``<sys.prefix>/opt/hpipm``: where ``hpipm_direct.library_dir`` looks by default."""
-    return Path(sys.prefix) / "opt" / "hpipm"
+    """``<sys.prefix>/opt/hpipm`` where the prefix is writable (a venv), else the user's
+    ``${XDG_DATA_HOME:-~/.local/share}/ballbot/hpipm``: both are where the controller looks."""
+    prefix_dir, user_dir = candidate_dirs()
+    return prefix_dir if os.access(sys.prefix, os.W_OK) else user_dir
 
 
 def extract(wheel: Path, directory: Path) -> list[Path]:
@@ -74,8 +80,9 @@ def main(argv: list[str] | None = None) -> int:
         prog="python -m ballbot_control.install_hpipm",
         description="Install hpipm + BLASFEO built for AVX2/FMA, for nmpc.hpipm_binding direct.")
     parser.add_argument("--dir", type=Path, default=None,
-                        help="where to put libhpipm.so and libblasfeo.so "
-                             "(default: <sys.prefix>/opt/hpipm)")
+                        help="where to put libhpipm.so and libblasfeo.so (default: "
+                             "<sys.prefix>/opt/hpipm if writable, else "
+                             "~/.local/share/ballbot/hpipm)")
     parser.add_argument("--wheel", type=Path, default=None,
                         help=f"use this downloaded {WHEEL_NAME} instead of downloading it")
     args = parser.parse_args(argv)

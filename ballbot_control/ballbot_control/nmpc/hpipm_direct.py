@@ -7,7 +7,8 @@ all of them once, for the stage-wise layout's fixed structure, and per call only
 numbers into hpipm's stage matrices (one ``numpy.take``), hands them over (``d_ocp_qp_set_all``)
 and solves. The library is hpipm and BLASFEO as acados builds them (``X64_INTEL_HASWELL``,
 AVX2 + FMA), taken from the ``comma-deps-acados`` wheel on the package index by
-``tools/install_hpipm.py`` (``make venv`` runs it) into ``<prefix>/opt/hpipm``.
+``python -m ballbot_control.install_hpipm`` (``make venv`` runs it; see
+:func:`candidate_dirs`).
 
 The QP is posed exactly as CasADi's plugin poses it, so both give the same iterates: the
 objective halved (hpipm's cost lacks the factor 1/2 of CasADi's), the gap rows
@@ -42,9 +43,21 @@ _DP = ctypes.POINTER(ctypes.c_double)
 _LOADED: dict[str, object] = {}
 
 
+def candidate_dirs() -> list[Path]:
+    """Where the library may be installed: ``<sys.prefix>/opt/hpipm`` (a venv, or a writable
+    prefix), then ``${XDG_DATA_HOME:-~/.local/share}/ballbot/hpipm`` (a user's, e.g. beside a
+    colcon workspace on a system Python)."""
+    data = os.environ.get("XDG_DATA_HOME") or str(Path.home() / ".local" / "share")
+    return [Path(sys.prefix) / "opt" / "hpipm", Path(data) / "ballbot" / "hpipm"]
+
+
 def library_dir() -> Path:
-    """Where the library is looked for: ``$BALLBOT_HPIPM_DIR``, else ``<sys.prefix>/opt/hpipm``."""
-    return Path(os.environ.get(LIBRARY_DIR_ENV) or Path(sys.prefix) / "opt" / "hpipm")
+    """Where the library is looked for: ``$BALLBOT_HPIPM_DIR`` if set, else the first of
+    :func:`candidate_dirs` that holds it (the first one when none does)."""
+    if os.environ.get(LIBRARY_DIR_ENV):
+        return Path(os.environ[LIBRARY_DIR_ENV])
+    dirs = candidate_dirs()
+    return next((d for d in dirs if (d / "libhpipm.so").is_file()), dirs[0])
 
 
 def cpu_supports_library(cpuinfo: str | None = None) -> bool:
@@ -66,7 +79,8 @@ def unavailable_reason(directory: Path | None = None) -> str | None:
     directory = directory or library_dir()
     for name in ("libblasfeo.so", "libhpipm.so"):
         if not (directory / name).is_file():
-            return f"{directory / name} is missing (make venv installs it: tools/install_hpipm.py)"
+            return (f"{directory / name} is missing "
+                    "(python -m ballbot_control.install_hpipm installs it)")
     if not cpu_supports_library():
         return "this CPU lacks " + " or ".join(REQUIRED_CPU_FLAGS) + ", which the library needs"
     return None

@@ -21,9 +21,9 @@ it what a bag holds; both therefore agree on the definitions:
 ``nmpc_solve_ms``
     ``{"median", "p95", "max"}`` of the controller's solve times [ms] (from the estimate to the
     command: for a step answered by a QP prepared a period ahead, the feedback phase).
-``nmpc_prepare_ms``, ``nmpc_prepared_share``
-    the preparation phases' times [ms] (run after the previous command) and the share of the
-    steps answered by a prepared QP.
+``nmpc_prepare_ms``, ``nmpc_prepared_share``, ``nmpc_qp_binding``
+    the preparation phases' times [ms] (run after the previous command), the share of the
+    steps answered by a prepared QP, and how hpipm was called (``direct``, ``casadi``).
 ``real_time_factor``
     sim time over wall time, both measured between the first and the last ground-truth message
     (:func:`real_time_factor`): start-up (compilation, discovery) and shutdown are excluded.
@@ -287,8 +287,11 @@ def diagnostic_figures(records: Sequence[tuple[int, str, Mapping]]) -> dict:
     fallbacks: dict[str, float] = {}
     misses: dict[str, float] = {}
     prepared: dict[str, tuple[float, float]] = {}
+    bindings: set[str] = set()
     for stamp, name, values in records:
         if "nmpc" in name.lower():
+            if values.get("qp_binding"):
+                bindings.add(str(values["qp_binding"]))
             for step, solve_ms, prepare_ms in step_samples(stamp, values):
                 solve.setdefault((name, step), solve_ms)
                 if prepare_ms is not None:
@@ -308,6 +311,8 @@ def diagnostic_figures(records: Sequence[tuple[int, str, Mapping]]) -> dict:
             # phase; the preparation ran after the previous command
             "nmpc_prepare_ms": solve_stats(list(prepare.values())),
             "nmpc_prepared_share": round(used / commands, 4) if commands else None,
+            # how the controllers called hpipm (direct / casadi), or their QP plugin or solver
+            "nmpc_qp_binding": ", ".join(sorted(bindings)) or None,
             "solver_fallbacks": int(sum(fallbacks.values())) if fallbacks else None,
             "deadline_misses": int(sum(misses.values())) if misses else None}
 

@@ -36,7 +36,9 @@ def format_table(summary: dict) -> str:
         ("ESO RMSE", f"{_fmt(eso.get('angles_deg'), ' deg')}, "
                      f"{_fmt(eso.get('rates_deg_s'), ' deg/s')}"),
         ("NMPC solve", f"median {_fmt(solve.get('median'))} / p95 {_fmt(solve.get('p95'))} / "
-                       f"max {_fmt(solve.get('max'))} ms"),
+                       f"max {_fmt(solve.get('max'))} ms"
+                       + (f" (hpipm {summary['nmpc_qp_binding']})"
+                          if summary.get("nmpc_qp_binding") in ("direct", "casadi") else "")),
         ("NMPC prepared ahead", f"{_fmt(summary.get('nmpc_prepared_share'))} of the steps, "
                                 f"preparation median {_fmt(prepare.get('median'))} ms"),
         ("fallbacks / deadline misses", f"{_fmt(summary['solver_fallbacks'])} / "
