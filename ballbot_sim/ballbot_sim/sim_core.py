@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ballbot_msgs_py.codegen_cache import BufferedCall
 from ballbot_msgs_py.config import require
 from ballbot_msgs_py.stamps import NS_PER_S
 from ballbot_msgs_py.param_specs import ParamDoc, describe
@@ -374,10 +375,25 @@ class _Lazy:
 
     def __call__(self, *args):
         if self._fn is None:
-            self._fn = self._build()
+            self.warm()
         return self._fn(*args)
 
     def warm(self) -> None:
         """Build now (e.g. before the run starts)."""
         if self._fn is None:
-            self._fn = self._build()
+            self._fn = _DenseBufferedCall(self._build())
+
+
+class _DenseBufferedCall:
+    """A CasADi function called through preallocated buffers (``codegen_cache.BufferedCall``),
+    with array arguments and its first output as a dense (rows, cols) array: the plain call's
+    conversion of every argument to a ``DM`` and back was a tenth of the sim's time per
+    lockstep period."""
+
+    def __init__(self, fn):
+        self._call = BufferedCall(fn)
+        self._shape = (fn.size1_out(0), fn.size2_out(0))
+
+    def __call__(self, *args):
+        flat = [np.asarray(a, dtype=float).ravel(order="F") for a in args]
+        return self._call(*flat).reshape(self._shape, order="F")
