@@ -157,6 +157,10 @@ def _nmpc_diags(p: Probe) -> list[dict]:
         return [v for name, v in p.diags if "nmpc" in name]
 
 
+#: sim time of the obstacle-loss-and-resume run [s]
+RESUME_RUN_S = 60.0
+
+
 def _obstacles_node(tmp_path, scenario: Path, name: str = "obstacles_node") -> NodeProcess:
     return NodeProcess("ballbot_obstacles.obstacles_node", ROS + [
         "-p", f"scenario_file:={scenario}"], tmp_path, name=name)
@@ -185,7 +189,10 @@ def test_obstacle_node_loss_stops_holds_and_resumes(probe, node_processes, tmp_p
     from tests.safe_stop_check import clearance, stop_figures
 
     p = probe("fault_obstacle_loss", attacker=False)
-    procs = _start_graph(tmp_path, p, PAPER_STATIC, 30.0)
+    # 60 s of sim time: the new obstacle node takes a few wall seconds to start, and lockstep
+    # runs the held robot's sim time at the graph's RTF meanwhile (20 s of it at RTF 4); the
+    # rest of the path needs about 10 s after that
+    procs = _start_graph(tmp_path, p, PAPER_STATIC, RESUME_RUN_S)
     node_processes += list(procs.values())
     last_obstacle = _kill_obstacles_at(p, procs, 3 * NS)
     # hold for at least 4 s of sim time, then bring the obstacle picture back
@@ -201,7 +208,7 @@ def test_obstacle_node_loss_stops_holds_and_resumes(probe, node_processes, tmp_p
     found = re.search(r"obstacles back at (\d+) ns", procs["nmpc"].logs())
     assert found, procs["nmpc"].logs()[-3000:]
     back = int(found.group(1))
-    truth = check_truth(p, 30 * NS)
+    truth = check_truth(p, int(RESUME_RUN_S * NS))
     diags = _nmpc_diags(p)
     during = [d for d in diags if last_obstacle < int(d.get("stamp_ns", "0")) < back]
     brief = [(int(d["stamp_ns"]) / NS, d.get("fallback"), d.get("fallback_reason"),
