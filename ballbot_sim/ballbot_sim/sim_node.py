@@ -171,10 +171,18 @@ class SimNode(Node):
     # ---- publishing ---------------------------------------------------------------------------
     def _publish_instant(self, t_ns: int, states: np.ndarray) -> None:
         """Measurements at t_ns; /clock, ground truth and diagnostics when due."""
+        self._publish_measurements(t_ns, states)
+        self._publish_truth(t_ns, states)
+
+    def _publish_measurements(self, t_ns: int, states: np.ndarray) -> None:
+        """/clock (when due) and the measurements at t_ns: what the control chain waits for."""
         if self.core.is_clock_instant(t_ns):
             self._clock_pub.publish(Clock(clock=cv.ns_to_stamp(t_ns)))
         for i, pub in enumerate(self._meas_pubs):
             pub.publish(cv.measurement_msg(t_ns, states[i, :5]))
+
+    def _publish_truth(self, t_ns: int, states: np.ndarray) -> None:
+        """Ground truth, wheel joint states and diagnostics at t_ns, when due."""
         if self.core.is_ground_truth_instant(t_ns):
             self._advance_wheels(t_ns, states)
             for i in range(self.core.n_robots):
@@ -278,8 +286,13 @@ class SimNode(Node):
         if not self.core.finite():
             self._fail(f"plant state became non-finite before t = {times[-1] / 1e9:g} s")
             return
+        # the period's measurements first, then its ground truth: the ESO (and through it the
+        # controller, whose command the next period waits for) gets its last measurement
+        # without waiting behind the truth messages, which only observers read
         for t_ns, st in zip(times.tolist(), states):
-            self._publish_instant(t_ns, st)
+            self._publish_measurements(t_ns, st)
+        for t_ns, st in zip(times.tolist(), states):
+            self._publish_truth(t_ns, st)
         if self.core.finished():
             self._finish()
 
