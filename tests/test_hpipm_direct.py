@@ -136,6 +136,21 @@ def test_without_the_library_auto_uses_the_plugin_and_direct_says_why(model, tmp
         Nmpc(NmpcConfig(hpipm_binding="direct"), model)
 
 
+def test_a_library_that_does_not_load_falls_back_with_the_loaders_reason(model, tmp_path,
+                                                                         monkeypatch):
+    for name in ("libblasfeo.so", "libhpipm.so"):
+        (tmp_path / name).write_bytes(b"not an ELF file")
+    monkeypatch.setenv(hpipm_direct.LIBRARY_DIR_ENV, str(tmp_path))
+    if not CAN_RUN:
+        assert "lacks" in hpipm_direct.unavailable_reason()
+        return
+    assert hpipm_direct.load() is None
+    assert "does not load" in hpipm_direct.unavailable_reason()
+    assert Nmpc(NmpcConfig(), model).solver.backend.binding == "casadi"
+    with pytest.raises(ValueError, match="does not load"):
+        Nmpc(NmpcConfig(hpipm_binding="direct"), model)
+
+
 def test_the_library_is_looked_for_in_the_prefix_then_the_users_data_dir(tmp_path, monkeypatch):
     monkeypatch.delenv(hpipm_direct.LIBRARY_DIR_ENV, raising=False)
     monkeypatch.setenv("XDG_DATA_HOME", str(tmp_path))

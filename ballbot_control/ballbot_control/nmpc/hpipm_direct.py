@@ -41,6 +41,7 @@ STATUS_NAMES = {0: "SUCCESS", 1: "MAX_ITER", 2: "MIN_STEP", 3: "NAN_SOL", 4: "IN
 _P = ctypes.c_void_p
 _DP = ctypes.POINTER(ctypes.c_double)
 _LOADED: dict[str, object] = {}
+_LOAD_ERRORS: dict[str, str] = {}
 
 
 def candidate_dirs() -> list[Path]:
@@ -77,6 +78,8 @@ def cpu_supports_library(cpuinfo: str | None = None) -> bool:
 def unavailable_reason(directory: Path | None = None) -> str | None:
     """None when :func:`load` can load the library, else why not (one line)."""
     directory = directory or library_dir()
+    if str(directory) in _LOAD_ERRORS:
+        return _LOAD_ERRORS[str(directory)]
     for name in ("libblasfeo.so", "libhpipm.so"):
         if not (directory / name).is_file():
             return (f"{directory / name} is missing "
@@ -105,8 +108,13 @@ def load(directory: Path | None = None):
         import casadi
         casadi.load_conic("hpipm")
     mode = os.RTLD_LOCAL | getattr(os, "RTLD_DEEPBIND", 0)
-    ctypes.CDLL(str(directory / "libblasfeo.so"), mode=mode)
-    lib = ctypes.CDLL(str(directory / "libhpipm.so"), mode=mode)
+    try:
+        ctypes.CDLL(str(directory / "libblasfeo.so"), mode=mode)
+        lib = ctypes.CDLL(str(directory / "libhpipm.so"), mode=mode)
+    except OSError as exc:           # another architecture, a glibc too old, a broken file
+        _LOAD_ERRORS[key] = f"{directory}: the library does not load: {exc}"
+        _LOADED[key] = None
+        return None
     size = ctypes.c_size_t
     for name, restype, argtypes in (
             ("d_ocp_qp_dim_strsize", size, []), ("d_ocp_qp_dim_memsize", size, [ctypes.c_int]),
