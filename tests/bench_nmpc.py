@@ -2,7 +2,8 @@
 
 ``run(quick)`` simulates the paper_static reference (0,0) -> (3,3) with the paper's two static
 obstacles plus random extra obstacles (seed 0, none within 0.45 m of the path, so every scene is
-feasible) for 2, 10, 40 and 200 obstacles in the scene, horizons 0.5 s and 1.0 s (the default 0.1 s step, the first interval one control period),
+feasible) for 2, 10, 40 and 200 obstacles in the scene, horizons 0.5 s and 1.0 s (the default
+0.1 s step, the first interval one control period),
 plant = the model's 1 ms RK4 with D(t) of eq. (26), controller on the true state every 20 ms.
 Per configuration: solve time median / p95 / max over the steps (>= 200 unless quick; IPOPT,
 at seconds per solve, only over the first 10 steps, so its tracking cost and clearance cover
