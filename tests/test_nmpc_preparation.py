@@ -13,7 +13,8 @@ import pytest
 
 from ballbot_control.nmpc import cbf
 from ballbot_control.nmpc.controller import Nmpc, NmpcConfig, StateEstimate
-from ballbot_control.nmpc.preparation import Preparation, Tolerances, judge, posed_delay
+from ballbot_control.nmpc.preparation import (Preparation, Tolerances, judge, posed_delay,
+                                               reusable_reference)
 from ballbot_control.reference.trajectory import from_waypoints
 from ballbot_msgs_py.obstacle_markers import ObstacleEstimate
 from ballbot_sim.dynamics import BallbotModel, N_X
@@ -149,6 +150,46 @@ def test_changed_inputs_solve_the_step_whole():
     kicked = ctrl._preparation.x_predicted + np.r_[np.zeros(5), 0.3, 0, 0, 0, 0]
     assert not ctrl.step(StateEstimate(t_ns + 4 * PERIOD_NS, kicked), PATH, OBSTACLES).prepared
     assert ctrl.preparation_counts["state"] == 1
+
+
+def test_the_prepared_samples_serve_only_the_same_reference_object_at_the_same_instant():
+    samples = np.arange(30.0).reshape(3, 10)
+    path = from_waypoints([[0.0, 0.0], [1.0, 0.0]], 0.5)
+    prep = Preparation(1_000, samples, frozenset(), None, 0, 1e-3, np.zeros(10), np.zeros(5),
+                       path)
+    assert reusable_reference(prep, 1_000, path) is samples
+    assert reusable_reference(prep, 1_001, path) is None
+    assert reusable_reference(prep, 1_000, from_waypoints([[0.0, 0.0], [1.0, 0.0]], 0.5)) is None
+    assert reusable_reference(None, 1_000, path) is None
+    assert reusable_reference(_prep(), 1_000, path) is None       # prepared without a reference
+
+
+class _CountingPath:
+    """A reference that counts its samplings."""
+
+    def __init__(self, path):
+        self.path, self.calls = path, 0
+
+    def sample(self, times):
+        self.calls += 1
+        return self.path.sample(times)
+
+
+def test_a_step_on_the_prepared_reference_does_not_sample_it_again():
+    ctrl, x = _warm()
+    t_ns = 5 * PERIOD_NS
+    counting = _CountingPath(PATH)
+    assert ctrl.prepare(t_ns, counting, OBSTACLES)
+    after_prepare = counting.calls
+    x_pred = ctrl._preparation.x_predicted
+    assert ctrl.step(StateEstimate(t_ns, x_pred), counting, OBSTACLES).prepared
+    assert counting.calls == after_prepare
+    # an equal reference in another object is sampled, and judged equal
+    ctrl.prepare(t_ns + PERIOD_NS, PATH, OBSTACLES)
+    other = _CountingPath(PATH)
+    assert ctrl.step(StateEstimate(t_ns + PERIOD_NS, ctrl._preparation.x_predicted), other,
+                     OBSTACLES).prepared
+    assert other.calls >= 1
 
 
 def test_a_real_time_step_is_posed_at_the_prepared_instant():

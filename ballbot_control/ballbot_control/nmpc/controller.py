@@ -55,7 +55,7 @@ from ballbot_control.nmpc import cbf
 from ballbot_control.nmpc.config import NmpcConfig
 from ballbot_control.nmpc.fallback import Fallback, discrete_linearization, dlqr
 from ballbot_control.nmpc.preparation import (REFUSALS, Preparation, Tolerances, judge,
-                                               posed_delay)
+                                               posed_delay, reusable_reference)
 from ballbot_control.nmpc.results import NmpcResult, StateEstimate
 from ballbot_control.nmpc.solvers import OcpProblem, make_solver
 from ballbot_control.reference.governor import govern
@@ -249,7 +249,9 @@ class Nmpc:
         if delay > 0.0:
             x0 = self.predict(x0, d_hat, delay)
             t_ns += int(round(delay * 1e9))
-        x_ref = self._sample(reference, t_ns)
+        x_ref = reusable_reference(prep, t_ns, reference)
+        if x_ref is None:
+            x_ref = self._sample(reference, t_ns)
         verdict = "none"
         if prep is not None:
             verdict = judge(prep, t_ns, x_ref, frozenset(int(o.id) for o in obstacles), x0,
@@ -322,7 +324,7 @@ class Nmpc:
             return False
         self._preparation = Preparation(t_ns, x_ref_sampled, frozenset(int(i) for i in ids),
                                         rel, blocked, time.perf_counter() - t0, x_pred.copy(),
-                                        self._d_filtered.copy())
+                                        self._d_filtered.copy(), reference)
         return True
 
     def _sample(self, reference, t_ns: int) -> np.ndarray:

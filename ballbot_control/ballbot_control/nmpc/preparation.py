@@ -46,6 +46,8 @@ class Preparation:
         The state the QP was linearized at (the shifted plan's at ``t_ns``).
     d_hat : (5,) array
         The disturbance estimate it was posed with.
+    reference : object or None
+        The reference object it was sampled from (see :func:`reusable_reference`).
     """
 
     t_ns: int
@@ -56,6 +58,7 @@ class Preparation:
     prepare_time: float
     x_predicted: np.ndarray
     d_hat: np.ndarray
+    reference: object = None
 
 
 @dataclass(frozen=True)
@@ -124,6 +127,22 @@ def judge(prepared: Preparation | None, t_ns: int, x_ref_sampled: np.ndarray,
         if now.shape != then.shape or not np.max(np.abs(now - then)) <= tol:
             return reason
     return ""
+
+
+def reusable_reference(prepared: Preparation | None, t_ns: int, reference):
+    """The prepared reference samples, for a step posed at the prepared instant ``t_ns`` on the
+    very ``reference`` object the preparation sampled; else None (sample it again).
+
+    Why this holds: reference objects are values. A new path, a goal, a safe stop's braking
+    reference and a paced path's delay each make a new object (``ReferenceManager``), and none
+    is changed in place, so the same object samples the same at the same instant. A step posed
+    elsewhere, or on another object, samples and goes through :func:`judge`'s reference test.
+    """
+    if prepared is None or prepared.reference is None or reference is not prepared.reference:
+        return None
+    if int(t_ns) != prepared.t_ns:
+        return None
+    return prepared.x_ref_sampled
 
 
 def posed_delay(prepared: Preparation | None, stamp_ns: int, delay: float,
