@@ -37,7 +37,7 @@ from pathlib import Path
 
 from ballbot_msgs_py.campaign.results import row_from_summary
 from ballbot_msgs_py.orchestrator.domains import RANGE_ENV
-from ballbot_msgs_py.orchestrator.run_command import DOMAIN_ENV
+from ballbot_msgs_py.orchestrator.run_setup import DOMAIN_ENV
 
 #: Campaign tokens whose runs must stop (set by :func:`request_stop`, e.g. on Ctrl-C).
 _STOPPED: set[str] = set()
