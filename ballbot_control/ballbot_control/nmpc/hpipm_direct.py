@@ -257,7 +257,6 @@ class DirectHpipm:
         self._idx = np.concatenate(idx)
         self._scale = np.concatenate(scale)
         self._values = np.zeros(self._idx.size)
-        self._gathered = np.zeros(self._idx.size)
         self._clip = np.zeros(self._idx.size, dtype=bool)
         for name in ("lbx", "ubx", "lbu", "ubu", "lg", "ug"):
             for _k, start, size in fields[name]:
@@ -269,7 +268,7 @@ class DirectHpipm:
             for k, start, _size in parts:
                 table[k] = base + 8 * start
             self._arrays[name] = table
-        self._var0, self._row0 = var0, row0
+        self._row0 = row0
 
     # -- hpipm's objects (created once) ---------------------------------------------------
     def _create(self, mode, iter_max):
@@ -311,11 +310,17 @@ class DirectHpipm:
             self._index_tables["idxbu"], a["lbu"], a["ubu"],
             a["C"], a["D"], a["lg"], a["ug"], empty, empty, empty, empty,
             self._index_tables["idxs"], empty, empty, self.qp)
+        # u and x in one array (u's entries first), so the step is one gather from it
+        n_u = int(np.sum(self.nu)) + 1
+        self._primal = np.zeros(n_u + int(np.sum(self.nx)) + 1)
+        stores = {"u": self._primal[:n_u], "x": self._primal[n_u:]}
         self._solution = {}
         for name, sizes in (("u", self.nu), ("x", self.nx), ("pi", np.append(self.nx[1:], 0)),
                             ("lam_lb", self.nu + self.nx), ("lam_ub", self.nu + self.nx),
                             ("lam_lg", self.ng), ("lam_ug", self.ng)):
-            store = np.zeros(int(np.sum(sizes)) + 1)
+            store = stores.get(name)
+            if store is None:
+                store = np.zeros(int(np.sum(sizes)) + 1)
             starts = np.concatenate([[0], np.cumsum(sizes)])
             table = (ctypes.c_void_p * (n + 1))()
             for k in range(n + 1):
@@ -343,7 +348,7 @@ class DirectHpipm:
             if k < n:
                 lama_pi.append((self._row0[k] + np.arange(nx[k + 1]),
                                 sol["pi"][1][k] + np.arange(nx[k + 1])))
-        self._x_from = np.concatenate(x_from)          # into concat(u store, x store)
+        self._x_from = np.concatenate(x_from)          # into self._primal
         self._lamx_from = np.concatenate(lamx_ub)
         self._lama_rows = np.concatenate([r for r, _ in lama_g])
         self._lama_from = np.concatenate([s for _, s in lama_g])
@@ -359,9 +364,9 @@ class DirectHpipm:
         """
         if not np.all(flat[self._gap_coefficient] == -1.0):
             raise ValueError("a gap row's -dx_(k+1) coefficient is not -1 (the layout changed)")
-        np.take(flat, self._idx, out=self._gathered)
-        np.multiply(self._gathered, self._scale, out=self._values)
         values = self._values
+        np.take(flat, self._idx, out=values)
+        values *= self._scale
         np.clip(values, -self.inf, self.inf, out=values, where=self._clip)
         lib = self.lib
         lib.d_ocp_qp_set_all(*self._set_all_args)
@@ -372,8 +377,7 @@ class DirectHpipm:
         lib.d_ocp_qp_sol_get_all(self.sol, sol["u"][2], sol["x"][2], empty, empty, sol["pi"][2],
                                  sol["lam_lb"][2], sol["lam_ub"][2], sol["lam_lg"][2],
                                  sol["lam_ug"][2], empty, empty)
-        primal = np.concatenate([sol["u"][0], sol["x"][0]])
-        x_out[:] = primal[self._x_from]
+        x_out[:] = self._primal[self._x_from]
         lam_x_out[:] = 2.0 * (sol["lam_ub"][0][self._lamx_from] - sol["lam_lb"][0][self._lamx_from])
         lam_a_out[self._lama_rows] = 2.0 * (sol["lam_ug"][0][self._lama_from]
                                             - sol["lam_lg"][0][self._lama_from])
