@@ -39,7 +39,6 @@ REQUIRED_CPU_FLAGS = ("avx2", "fma")
 STATUS_NAMES = {0: "SUCCESS", 1: "MAX_ITER", 2: "MIN_STEP", 3: "NAN_SOL", 4: "INCONS_EQ"}
 
 _P = ctypes.c_void_p
-_DP = ctypes.POINTER(ctypes.c_double)
 _LOADED: dict[str, object] = {}
 _LOAD_ERRORS: dict[str, str] = {}
 
