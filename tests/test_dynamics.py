@@ -61,6 +61,15 @@ def test_power_balance_energy_rate_equals_wheel_power():
         assert e_rate == pytest.approx(power, rel=1e-6, abs=1e-8)
 
 
+def test_mapped_wheel_speeds_are_the_jacobian_times_the_rates_of_each_state():
+    states = np.array([random_state(RNG) for _ in range(4)])      # (4, 10), one per row
+    mapped = np.asarray(MODEL.wheel_speed_function(4)(states.T))  # (3, 4), one per column
+    for k, x in enumerate(states):
+        assert np.allclose(mapped[:, k], MODEL.wheel_jacobian(x[:5]) @ x[5:], atol=1e-12)
+    assert np.allclose(np.asarray(MODEL.wheel_speed_function()(states[0])).ravel(),
+                       MODEL.wheel_speeds(states[0]), atol=1e-12)
+
+
 def test_generalized_force_is_wheel_jacobian_transpose():
     x = random_state(RNG)
     assert np.allclose(MODEL.input_matrix(x[:5]), MODEL.wheel_jacobian(x[:5]).T)

@@ -293,6 +293,7 @@ class BallbotModel:
         self._gravity = casadi.Function("G", [q], [gravity])
         self._input_matrix = casadi.Function("Q", [q], [input_matrix])
         self._wheel_jacobian = casadi.Function("J", [q], [jac_wheel])
+        self._wheel_speeds = casadi.Function("wheel_speeds", [x], [jac_wheel @ qd])
         self._energy = casadi.Function("E", [x], [kinetic + potential])
         gain = casadi.solve(mass, input_matrix)
         known = -casadi.solve(mass, bias)
@@ -357,6 +358,11 @@ class BallbotModel:
         """Omniwheel speeds psi_dot [rad/s], (3,)."""
         x = np.asarray(x, dtype=float)
         return self.wheel_jacobian(x[:N_Q]) @ x[N_Q:]
+
+    def wheel_speed_function(self, count: int = 1) -> casadi.Function:
+        """``psi_dot(X[10, count]) -> (3, count)``: the wheel speeds [rad/s] of ``count`` states
+        (columns) in one evaluation, e.g. through ``codegen_cache.BufferedCall``."""
+        return self._wheel_speeds if count == 1 else self._wheel_speeds.map(count)
 
     def input_gain(self, q) -> np.ndarray:
         """b(q) = M^-1 Q, (5, 3): generalized acceleration per N m of wheel torque."""

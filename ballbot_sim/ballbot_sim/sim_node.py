@@ -61,6 +61,7 @@ from tf2_msgs.msg import TFMessage
 
 from ballbot_msgs_py import conversions as cv
 from ballbot_msgs_py import topics
+from ballbot_msgs_py.codegen_cache import BufferedCall
 from ballbot_msgs_py.node_runtime import run_node
 from ballbot_msgs_py.qos import CLOCK, DIAGNOSTICS, STREAM, TF, subscribe
 from ballbot_msgs_py.resources import config_file
@@ -97,7 +98,11 @@ class SimNode(Node):
         self._meas_pubs, self._gt_state_pubs, self._gt_odom_pubs = [], [], []
         self._gt_tf_pubs, self._joint_pubs = [], []
         # the wheel speeds of the true state (the dynamics' wheel Jacobian), integrated to angles
-        self._model = BallbotModel(config.model)
+        # every plant's wheel speeds in one buffered evaluation: a plain CasADi call per state
+        # was 55 us, four times a control period, in the lockstep window where the ESO, the
+        # obstacle node and the controller want the two cores
+        self._wheel_speeds = BufferedCall(
+            BallbotModel(config.model).wheel_speed_function(self.core.n_robots))
         self._wheel_angle = np.zeros((self.core.n_robots, 3))
         self._wheel_speed: np.ndarray | None = None
         self._wheel_t_ns = 0
@@ -188,8 +193,10 @@ class SimNode(Node):
             for i in range(self.core.n_robots):
                 x = states[i]
                 self._gt_state_pubs[i].publish(cv.state_msg(t_ns, x[:5], x[5:]))
-                self._joint_pubs[i].publish(cv.wheel_joint_state(
-                    t_ns, self._wheel_angle[i], self._wheel_speed[i], self.core.u[i]))
+                # like odometry: built only for a listener (robot_state_publisher, a recorder)
+                if self._joint_pubs[i].get_subscription_count() > 0:
+                    self._joint_pubs[i].publish(cv.wheel_joint_state(
+                        t_ns, self._wheel_angle[i], self._wheel_speed[i], self.core.u[i]))
                 # only when someone listens (a recorder, RViz): it is on the lockstep path
                 want_tf = self._gt_tf_pubs[i].get_subscription_count() > 0
                 if want_tf or self._gt_odom_pubs[i].get_subscription_count() > 0:
@@ -205,7 +212,7 @@ class SimNode(Node):
 
     def _advance_wheels(self, t_ns: int, states: np.ndarray) -> None:
         """Wheel speeds of ``states`` at ``t_ns``; angles integrated from the previous instant."""
-        speed = np.array([self._model.wheel_speeds(x) for x in states])
+        speed = self._wheel_speeds(states.ravel()).reshape(len(states), 3)
         if self._wheel_speed is not None and t_ns > self._wheel_t_ns:
             dt = (t_ns - self._wheel_t_ns) / 1e9
             self._wheel_angle += 0.5 * dt * (speed + self._wheel_speed)
