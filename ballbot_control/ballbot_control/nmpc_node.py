@@ -48,14 +48,15 @@ from ballbot_control.nmpc.safe_stop import (PathExpiry, SafeStop, SafeStopConfig
 from ballbot_control.nmpc.supervision import (EstimateAge, FallbackReport, Freshness,
                                               GateAction, ObstacleGate, ObstacleWatch)
 from ballbot_control.reference.inputs import ReferenceInputs, ReferenceInputsConfig
-from ballbot_msgs_py import obstacle_markers, topics
+from ballbot_msgs_py import topics
 from ballbot_msgs_py.cdr import path_cdr
 from ballbot_msgs_py.config import require
 from ballbot_msgs_py.conversions import (MessageError, diagnostic_array, diagnostic_status,
                                          parse_state, torque_cmd_msg)
 from ballbot_msgs_py.node_runtime import run_node
+from ballbot_msgs_py.obstacle_cdr import decode_cdr
 from ballbot_msgs_py.qos import DIAGNOSTICS, STREAM, qos_watch, subscribe
-from ballbot_msgs_py.stamps import NS_PER_S, to_ns
+from ballbot_msgs_py.stamps import NS_PER_S
 from ballbot_msgs_py.step_log import STEP_LOG_KEY, STEP_LOG_LIMIT, format_step_log
 from ballbot_msgs_py.param_specs import ParamDoc, describe
 from ballbot_msgs_py.resources import config_file
@@ -164,7 +165,7 @@ class NmpcNode(Node):
         self.path_pub = self.create_publisher(Path, topics.PREDICTED_PATH, STREAM)
         self.diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, DIAGNOSTICS)
         subscribe(self, JointState, topics.ESTIMATE, self._on_estimate, STREAM)
-        subscribe(self, MarkerArray, topics.OBSTACLES, self._on_obstacles, STREAM)
+        subscribe(self, MarkerArray, topics.OBSTACLES, self._on_obstacles, STREAM, raw=True)
         self.last: tuple[int, JointState] | None = None
         self.result = None
         self.counts = {"commands": 0, "resent": 0, "dropped_estimates": 0, "off_grid": 0,
@@ -217,10 +218,12 @@ class NmpcNode(Node):
         return newest >= 0 and stamp_ns > newest + int(self.config.max_future * NS)
 
     # ---- inputs ---------------------------------------------------------------------------
-    def _on_obstacles(self, msg: MarkerArray) -> None:
+    def _on_obstacles(self, data: bytes) -> None:
+        # read from the CDR bytes: rclpy's conversion of a MarkerArray into Python objects
+        # took 0.5-0.8 ms per message for two obstacles (ballbot_msgs_py.obstacle_cdr)
         try:
-            decoded = obstacle_markers.decode(msg)
-        except (AttributeError, IndexError, TypeError, ValueError) as exc:
+            decoded = decode_cdr(data)
+        except MessageError as exc:
             self.counts["dropped_obstacles"] += 1
             self._warn(f"dropped obstacle message: {exc}")
             return
@@ -230,8 +233,7 @@ class NmpcNode(Node):
         stamps = {ob.stamp_ns for ob in decoded.obstacles}
         stamp = stamps.pop() if len(stamps) == 1 else None
         if stamp is None:   # empty (or mixed) set: the markers' header stamp, if any
-            stamp = (to_ns(msg.markers[0].header.stamp)
-                     if msg.markers else self.gate.latest_stamp_ns)
+            stamp = decoded.stamp_ns if decoded.stamp_ns is not None else self.gate.latest_stamp_ns
         if self._too_far_ahead(stamp):
             self.counts["future_obstacles"] += 1
             self._warn(f"dropped obstacle message stamped {stamp} ns: more than "

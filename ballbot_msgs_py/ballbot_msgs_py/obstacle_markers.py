@@ -199,8 +199,27 @@ def _finite(*values: float) -> bool:
     return all(math.isfinite(v) for v in values)
 
 
-def _stamp_ns(marker: Marker) -> int:
-    return to_ns(marker.header.stamp)
+class MarkerFields(NamedTuple):
+    """What :func:`decode_fields` reads of one marker, from a Marker or from its CDR bytes
+    (:mod:`ballbot_msgs_py.obstacle_cdr`): one home for the checks of both."""
+
+    ns: str
+    id: int
+    type: int
+    action: int
+    stamp_ns: int
+    frame_id: str
+    position: tuple[float, float, float]
+    scale: tuple[float, float, float]
+    points: tuple[tuple[float, float], ...]   # (x, y) of each point, read for the arrows only
+
+
+def marker_fields(m: Marker) -> MarkerFields:
+    """:class:`MarkerFields` of a visualization_msgs/Marker."""
+    pos, scale = m.pose.position, m.scale
+    points = tuple((p.x, p.y) for p in m.points) if m.ns == NS_VELOCITIES else ()
+    return MarkerFields(m.ns, m.id, m.type, m.action, to_ns(m.header.stamp), m.header.frame_id,
+                        (pos.x, pos.y, pos.z), (scale.x, scale.y, scale.z), points)
 
 
 def decode(msg: MarkerArray, frame_id: str | None = None,
@@ -220,10 +239,16 @@ def decode(msg: MarkerArray, frame_id: str | None = None,
     Decoded
         ``(obstacles, rejected)``: valid obstacles sorted by id, and (id, reason) of the others.
     """
-    cylinders: dict[int, Marker] = {}
-    arrows: dict[int, Marker] = {}
+    return decode_fields([marker_fields(m) for m in msg.markers], frame_id, tolerance)
+
+
+def decode_fields(markers: Iterable[MarkerFields], frame_id: str | None = None,
+                  tolerance: float = 1e-6) -> Decoded:
+    """:func:`decode` of markers already read into :class:`MarkerFields`."""
+    cylinders: dict[int, MarkerFields] = {}
+    arrows: dict[int, MarkerFields] = {}
     bad: dict[int, str] = {}
-    for m in msg.markers:
+    for m in markers:
         if m.action != Marker.ADD:
             continue
         if m.ns == NS_OBSTACLES:
@@ -246,37 +271,35 @@ def decode(msg: MarkerArray, frame_id: str | None = None,
             rejected.append(Rejected(oid, reason))
             continue
         cyl, arrow = cylinders[oid], arrows[oid]
-        p0, p1 = arrow.points[0], arrow.points[1]
-        obstacles.append(ObstacleEstimate(
-            oid, (cyl.pose.position.x, cyl.pose.position.y), (p1.x - p0.x, p1.y - p0.y),
-            0.5 * cyl.scale.x, _stamp_ns(cyl)))
+        (x0, y0), (x1, y1) = arrow.points
+        obstacles.append(ObstacleEstimate(oid, cyl.position[0:2], (x1 - x0, y1 - y0),
+                                          0.5 * cyl.scale[0], cyl.stamp_ns))
     return Decoded(obstacles, rejected)
 
 
-def _check(cyl: Marker | None, arrow: Marker | None, frame_id: str | None,
+def _check(cyl: MarkerFields | None, arrow: MarkerFields | None, frame_id: str | None,
            tolerance: float) -> str:
     """Reason to reject one obstacle's markers, or '' when they are valid."""
     if cyl is None:
         return "velocity arrow without a cylinder"
     if arrow is None:
         return "missing velocity arrow"
-    pos, scale = cyl.pose.position, cyl.scale
-    if not _finite(pos.x, pos.y, pos.z, scale.x, scale.y, scale.z):
+    (px, py, pz), (sx, sy, sz) = cyl.position, cyl.scale
+    if not _finite(px, py, pz, sx, sy, sz):
         return "non-finite cylinder pose or scale"
-    if not scale.x > 0.0:
-        return f"radius must be > 0, got {0.5 * scale.x}"
-    if abs(scale.x - scale.y) > tolerance:
-        return f"scale.x {scale.x} != scale.y {scale.y}"
+    if not sx > 0.0:
+        return f"radius must be > 0, got {0.5 * sx}"
+    if abs(sx - sy) > tolerance:
+        return f"scale.x {sx} != scale.y {sy}"
     if len(arrow.points) != 2:
         return f"velocity arrow has {len(arrow.points)} points, expected 2"
-    p0, p1 = arrow.points
-    if not _finite(p0.x, p0.y, p1.x, p1.y):
+    (x0, y0), (x1, y1) = arrow.points
+    if not _finite(x0, y0, x1, y1):
         return "non-finite velocity arrow"
-    if abs(p0.x - pos.x) > tolerance or abs(p0.y - pos.y) > tolerance:
+    if abs(x0 - px) > tolerance or abs(y0 - py) > tolerance:
         return "velocity arrow does not start at the centre"
-    if _stamp_ns(cyl) != _stamp_ns(arrow):
+    if cyl.stamp_ns != arrow.stamp_ns:
         return "cylinder and arrow stamps differ"
-    if frame_id is not None and (cyl.header.frame_id != frame_id
-                                 or arrow.header.frame_id != frame_id):
-        return f"frame {cyl.header.frame_id!r} is not {frame_id!r}"
+    if frame_id is not None and (cyl.frame_id != frame_id or arrow.frame_id != frame_id):
+        return f"frame {cyl.frame_id!r} is not {frame_id!r}"
     return ""
