@@ -59,13 +59,26 @@ class TimedPath:
             raise ValueError("times, points and yaw must be finite")
         if np.any(np.diff(t) <= 0.0):
             raise ValueError("times must be strictly increasing")
+        self._set(t, p, float(yaw))
+
+    def _set(self, t: np.ndarray, p: np.ndarray, yaw: float) -> None:
         self.times = t
         self.points = p
-        self.yaw = float(yaw)
+        self.yaw = yaw
         if t.size > 1:
-            self._slopes = np.diff(p, axis=0) / np.diff(t)[:, None]
+            self._steps = np.diff(p, axis=0)
+            self._durations = np.diff(t)
+            self._slopes = self._steps / self._durations[:, None]
         else:
             self._slopes = np.zeros((0, 2))
+
+    def shifted(self, delay: float) -> "TimedPath":
+        """This path ``delay`` [s] later (finite), without validating the points again."""
+        if not math.isfinite(delay):
+            raise ValueError(f"delay must be finite, got {delay}")
+        out = TimedPath.__new__(TimedPath)
+        out._set(self.times + delay, self.points, self.yaw)
+        return out
 
     def positions(self, times) -> np.ndarray:
         """Path positions at ``times`` [s], shape (K, 2) [m]."""
@@ -85,8 +98,25 @@ class TimedPath:
         return out
 
     def sample(self, times) -> np.ndarray:
-        """Reference states ``[x, y, 0, 0, yaw, vx, vy, 0, 0, 0]`` at ``times``, (K, 10)."""
-        return _states(self.positions(times), self.velocities(times), self.yaw)
+        """Reference states ``[x, y, 0, 0, yaw, vx, vy, 0, 0, 0]`` at ``times``, (K, 10).
+
+        :meth:`positions` and :meth:`velocities` in one search of the segments: the controller
+        samples every step, between the estimate and the command (40 us the two-call way).
+        """
+        s = np.asarray(times, dtype=float).reshape(-1)
+        out = np.zeros((s.size, N_X))
+        out[:, 4] = self.yaw
+        t = self.times
+        if t.size < 2:
+            out[:, 0:2] = self.points[0]
+            return out
+        i = np.searchsorted(t, s, side="right") - 1        # -1 before the start
+        j = np.minimum(np.maximum(i, 0), t.size - 2)       # the segment, clipped
+        frac = np.minimum(np.maximum((s - t[j]) / self._durations[j], 0.0), 1.0)
+        out[:, 0:2] = self.points[j] + frac[:, None] * self._steps[j]
+        inside = ((i >= 0) & (i < t.size - 1))[:, None]
+        out[:, 5:7] = np.where(inside, self._slopes[j], 0.0)
+        return out
 
     @property
     def end_time(self) -> float:
@@ -176,7 +206,7 @@ def delayed(path: TimedPath, delay: float) -> TimedPath:
     """``path`` with every time ``delay`` [s] later (the same object when ``delay`` is 0)."""
     if delay == 0.0:
         return path
-    return TimedPath(path.times + delay, path.points, path.yaw)
+    return path.shifted(delay)
 
 
 def from_waypoints(waypoints, speed: float, start_time: float = 0.0,
