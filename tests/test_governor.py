@@ -128,3 +128,27 @@ def test_a_sample_blocked_twice_counts_once():
     assert 0 < goal_only.blocked < out.blocked        # both rules moved samples
     changed = np.any(out.x_ref != x_ref, axis=1)
     assert out.blocked == int(changed.sum()) == 9     # samples 2..10, each once
+
+
+def test_the_pairwise_precheck_finds_the_same_stops_as_the_search_alone(monkeypatch):
+    from ballbot_control.reference import governor
+    rng = np.random.default_rng(3)
+    found = 0
+    for _ in range(300):
+        m, k = int(rng.integers(2, 12)), 11
+        points = np.cumsum(rng.uniform(-0.3, 0.6, (k, 2)), axis=0)
+        centres = (rng.uniform(-1, 4, (1, m, 2))
+                   + rng.uniform(-0.5, 0.5, (1, m, 2)) * np.linspace(0, 1, k)[:, None, None])
+        bodies = rng.uniform(0.2, 0.8, m)
+        holds = bodies + 0.1
+        robot = rng.uniform(-0.5, 0.5, 2)
+        fast = governor.closed_gap_stop(points, centres, bodies, holds, robot)
+        monkeypatch.setattr(governor, "PAIRWISE_PRECHECK_MAX", 0)
+        slow = governor.closed_gap_stop(points, centres, bodies, holds, robot)
+        monkeypatch.setattr(governor, "PAIRWISE_PRECHECK_MAX", 40)
+        assert (fast is None) == (slow is None)
+        if fast is not None:
+            found += 1
+            assert fast[:3] == slow[:3]
+            np.testing.assert_array_equal(fast[3], slow[3])
+    assert 30 < found < 270     # both outcomes were exercised

@@ -29,6 +29,11 @@ import numpy as np
 from ballbot_sim.dynamics import N_Q
 
 
+#: up to this many obstacles :func:`closed_gap_stop` first finds the samples with a closed pair
+#: in one (K, M, M) evaluation; above it the per-sample search alone (its memory grows as M^2)
+PAIRWISE_PRECHECK_MAX = 40
+
+
 class Governed(NamedTuple):
     """Output of :func:`govern`.
 
@@ -73,10 +78,19 @@ def closed_gap_stop(points, centres, bodies, holds, robot_position):
     """
     if centres.shape[1] < 2:
         return None
+    samples = range(points.shape[0])
+    if centres.shape[1] <= PAIRWISE_PRECHECK_MAX:
+        # the samples at which any pair is closed, all at once: usually none, and the loop
+        # below (a search per sample) then need not run
+        gaps = np.hypot(*(centres[:, :, None, :] - centres[:, None, :, :]).transpose(3, 0, 1, 2))
+        pairs = np.triu(gaps < bodies[:, None] + bodies[None, :], 1)
+        samples = np.flatnonzero(pairs.any(axis=(1, 2))).tolist()
+        if not samples:
+            return None
     path = np.vstack([np.asarray(robot_position, dtype=float).reshape(1, 2), points])
     reach = float(np.max(np.hypot(*np.diff(path, axis=0).T), initial=0.0)) + 2 * bodies.max()
-    prev = path[0]
-    for k in range(points.shape[0]):
+    for k in samples:
+        prev = path[k]      # the segment into sample k starts at the one before (the robot)
         c = centres[k]
         # only obstacles near this segment can close a gap it crosses
         near = np.flatnonzero(np.hypot(*(c - points[k]).T) < reach)
@@ -97,7 +111,6 @@ def closed_gap_stop(points, centres, bodies, holds, robot_position):
                 clear = max(np.sqrt(max(h * h - float(np.sum((cross - cc) ** 2)), 0.0))
                             for h, cc in ((holds[i], c[i]), (holds[j], c[j])))
                 return k, i, j, cross + clear * normal
-        prev = points[k]
     return None
 
 
