@@ -97,6 +97,7 @@ class Nmpc:
         self.fallback = Fallback(k_fb, self.problem.node_times, cfg.torque_limit)
         self._w: np.ndarray | None = None
         self._w_t_ns = 0
+        self._shift: tuple | None = None   # (shift [ns], the _shifted weights for it)
         self.steps = 0
         self.u_last = np.zeros(N_U)
         # compiled and called through buffers: on the path from estimate to command in real
@@ -170,18 +171,24 @@ class Nmpc:
         """The stored plan on the nodes of a problem posed at ``t_ns``: states and inputs
         interpolated linearly on the old plan's clock and held past its end."""
         pr = self.problem
-        nodes = pr.node_times
-        grid = nodes + (t_ns - self._w_t_ns) * 1e-9   # the new nodes on the old plan's clock
-        j = np.clip(np.searchsorted(nodes, grid, side="right") - 1, 0, pr.n - 1)
-        frac = np.clip((grid - nodes[j]) / (nodes[j + 1] - nodes[j]), 0.0, 1.0)[:, None]
+        shift_ns = t_ns - self._w_t_ns
+        if self._shift is None or self._shift[0] != shift_ns:
+            # the interpolation weights depend on the shift alone: one control period, nearly
+            # always, so they are computed once
+            nodes = pr.node_times
+            grid = nodes + shift_ns * 1e-9   # the new nodes on the old plan's clock
+            j = np.clip(np.searchsorted(nodes, grid, side="right") - 1, 0, pr.n - 1)
+            frac = np.clip((grid - nodes[j]) / (nodes[j + 1] - nodes[j]), 0.0, 1.0)[:, None]
+            # inputs live on the first N nodes: interpolate on those, hold the last
+            ju = np.minimum(j[:-1], pr.n - 2) if pr.n > 1 else np.zeros(pr.n, dtype=int)
+            fu = (np.clip((grid[:-1] - nodes[ju]) / (nodes[ju + 1] - nodes[ju]), 0.0, 1.0)[:, None]
+                  if pr.n > 1 else np.zeros((pr.n, 1)))
+            self._shift = (shift_ns, j, frac, ju, fu, np.minimum(ju + 1, pr.n - 1))
+        _, j, frac, ju, fu, ju_next = self._shift
         xs, us = pr.states(self._w), pr.inputs(self._w)
         w = np.zeros(pr.nw)
         w[pr.ix] = xs[j] + frac * (xs[j + 1] - xs[j])
-        # inputs live on the first N nodes: interpolate on those, hold the last
-        ju = np.minimum(j[:-1], pr.n - 2) if pr.n > 1 else np.zeros(pr.n, dtype=int)
-        fu = (np.clip((grid[:-1] - nodes[ju]) / (nodes[ju + 1] - nodes[ju]), 0.0, 1.0)[:, None]
-              if pr.n > 1 else np.zeros((pr.n, 1)))
-        w[pr.iu] = us[ju] + fu * (us[np.minimum(ju + 1, pr.n - 1)] - us[ju])
+        w[pr.iu] = us[ju] + fu * (us[ju_next] - us[ju])
         return w
 
     def reset(self) -> None:
