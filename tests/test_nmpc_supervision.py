@@ -13,7 +13,7 @@ from ballbot_control.nmpc.controller import StateEstimate
 from ballbot_control.nmpc.safe_stop import (PathExpiry, SafeStop, SafeStopConfig, StopCause,
                                             clear_point, final_positions, held_obstacles)
 from ballbot_control.nmpc.supervision import (EstimateAge, FallbackReport, GateAction,
-                                              ObstacleGate, ObstacleWatch)
+                                              ObstacleGate, ObstacleWatch, PublisherPresence)
 from ballbot_control.reference.trajectory import BrakingReference
 from ballbot_msgs_py.config import ConfigError
 from ballbot_msgs_py.obstacle_markers import ObstacleEstimate
@@ -330,3 +330,20 @@ def test_a_path_paused_by_an_obstacle_loss_is_judged_by_its_postponed_end():
     stale = SafeStop(SafeStopConfig(deceleration=0.5, hold_clearance=0.1, obstacle_margin=0.02))
     stale.update([StopCause.CMD_VEL_STALE], 3 * NS, _x(1.0, 0.0))
     assert stale.paused_end(end, back) == end
+
+
+def test_a_seen_publisher_stands_for_the_refresh_time_and_none_is_asked_again_every_time():
+    graph = {"count": 0}
+    presence = PublisherPresence(refresh_ns=100)
+
+    def count():
+        return graph["count"]
+    assert not presence.present(0, count) and not presence.present(1, count)
+    assert presence.queries == 2                       # none seen: asked on every call
+    graph["count"] = 1
+    assert presence.present(2, count) and presence.queries == 3
+    graph["count"] = 0                                 # the publisher leaves
+    assert presence.present(50, count) and presence.present(101, count)
+    assert presence.queries == 3                       # believed until 2 + 100
+    assert not presence.present(102, count) and presence.queries == 4
+    assert not presence.present(103, count) and presence.queries == 5

@@ -46,7 +46,8 @@ from ballbot_control.nmpc.controller import Nmpc, NmpcConfig, StateEstimate
 from ballbot_control.nmpc.safe_stop import (PathExpiry, SafeStop, SafeStopConfig, StopCause,
                                             held_obstacles)
 from ballbot_control.nmpc.supervision import (EstimateAge, FallbackReport, Freshness,
-                                              GateAction, ObstacleGate, ObstacleWatch)
+                                              GateAction, ObstacleGate, ObstacleWatch,
+                                              PublisherPresence)
 from ballbot_control.reference.inputs import ReferenceInputs, ReferenceInputsConfig
 from ballbot_msgs_py import topics
 from ballbot_msgs_py.cdr import path_cdr
@@ -65,6 +66,8 @@ from ballbot_sim.dynamics import BallbotModel, ModelParams
 NODE_NAME = "nmpc_node"
 NS = NS_PER_S
 MODES = ("lockstep", "realtime")
+#: wall time for which a seen obstacle publisher is believed without asking the graph again
+PUBLISHER_REFRESH_NS = 100_000_000
 
 
 @dataclasses.dataclass(frozen=True)
@@ -176,6 +179,7 @@ class NmpcNode(Node):
         # the policy (ballbot_control.nmpc.supervision, .safe_stop): pure, unit-tested
         self.gate = ObstacleGate(int(config.obstacle_timeout * NS))
         self.watch = ObstacleWatch(int(config.obstacle_loss_timeout * NS))
+        self.obstacle_publisher = PublisherPresence(PUBLISHER_REFRESH_NS)
         self.age = EstimateAge(int(config.estimate_timeout * NS), int(config.stale_after * NS),
                                config.command_delay, self.period_ns / NS,
                                config.latency_compensation)
@@ -274,7 +278,8 @@ class NmpcNode(Node):
         x = np.concatenate([q, qd])
         estimate = StateEstimate(stamp, x, q3 - self.controller.known_acceleration(x))
         lockstep = self.config.mode == "lockstep"
-        publisher = lockstep and self.count_publishers(topics.OBSTACLES) > 0
+        publisher = lockstep and self.obstacle_publisher.present(
+            time.monotonic_ns(), lambda: self.count_publishers(topics.OBSTACLES))
         # no newer obstacles for the loss timeout, judged at the estimate's stamp (in lockstep
         # once no obstacle publisher is left to wait for). Not against /clock in real time: a
         # graph running late as a whole has estimates and obstacles equally old, and judging

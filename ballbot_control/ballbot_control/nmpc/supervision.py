@@ -17,6 +17,9 @@ nanoseconds: a *stamp* is the sim time a message carries, *clock* the node's /cl
   answered by the LQR on the estimate (``Nmpc.fallback_step``), never planned on. A fresh one
   gets the latency compensation delay.
 * :class:`FallbackReport`: what ``/diagnostics`` says about fallbacks: kind, reason, since when.
+* :class:`PublisherPresence` (lockstep): whether an obstacle publisher is there to wait for, from
+  a graph query that is repeated on every estimate while none is seen and at most every
+  ``refresh_ns`` of wall time once one is.
 
 The safe stop (what the robot does while the obstacle picture is lost, a velocity command is
 stale or a timed path has expired) is :mod:`ballbot_control.nmpc.safe_stop`.
@@ -243,3 +246,35 @@ class FallbackReport:
             self.reason = stop_reason if kind == self.BRAKE_AND_HOLD else status
         self.kind = kind
         return kind
+
+
+class PublisherPresence:
+    """Whether a topic has a publisher, without a graph query on every control step.
+
+    A query (``Node.count_publishers``) took 36-47 us in the lockstep chain, between the
+    estimate and its solve. A seen publisher is believed for ``refresh_ns`` of wall time: if it
+    left meanwhile, the :class:`ObstacleGate`'s wait times out as for a lost message. No
+    publisher is never believed: the graph is asked again on every call, so obstacles are
+    waited for from the first estimate after their publisher appears.
+
+    Parameters
+    ----------
+    refresh_ns : int
+        Wall time for which a positive answer stands [ns], >= 0.
+    """
+
+    def __init__(self, refresh_ns: int):
+        self.refresh_ns = int(refresh_ns)
+        self._seen_until_ns: int | None = None
+        self.queries = 0
+
+    def present(self, wall_ns: int, count_publishers) -> bool:
+        """Whether a publisher is there at ``wall_ns``; ``count_publishers()`` asks the graph."""
+        if self._seen_until_ns is not None and wall_ns < self._seen_until_ns:
+            return True
+        self.queries += 1
+        if count_publishers() > 0:
+            self._seen_until_ns = int(wall_ns) + self.refresh_ns
+            return True
+        self._seen_until_ns = None
+        return False
