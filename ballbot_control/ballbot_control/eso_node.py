@@ -40,10 +40,10 @@ from ballbot_control.errors import InputError
 from ballbot_msgs_py import topics
 from ballbot_msgs_py.config import require
 from ballbot_msgs_py.conversions import (MessageError, diagnostic_array, diagnostic_status,
-                                         odometry_msg, parse_measurement, parse_torque_cmd,
-                                         odometry_transform, pose_covariance_from_q,
-                                         state_msg)
+                                         parse_measurement, parse_torque_cmd,
+                                         pose_covariance_from_q, state_msg)
 from ballbot_msgs_py.node_runtime import run_node
+from ballbot_msgs_py.state_cdr import odometry_cdr, odometry_transform_of, tf_cdr
 from ballbot_msgs_py.stamps import NS_PER_S, stamp_to_ns
 from ballbot_msgs_py.qos import (DIAGNOSTICS, LATCHED, STREAM, STREAM_INPUT, TF, TF_STATIC,
                                  subscribe)
@@ -181,7 +181,7 @@ class EsoNode(Node):
         self._diag_period = int(round(config.diagnostics_period * NS))
         self._next_diag_ns: int | None = None
         self._last_bucket: int | None = None
-        self._last_published: tuple[int, JointState, Odometry | None] | None = None
+        self._last_published: tuple[int, JointState, bytes | None] | None = None
         self.counts = {"processed": 0, "published": 0, "resent": 0, "dropped_measurements": 0,
                        "dropped_commands": 0, "uneven_periods": 0}
         self._residual_sq = 0.0
@@ -318,16 +318,17 @@ class EsoNode(Node):
     def _publish(self, stamp_ns: int, est) -> None:
         msg = state_msg(stamp_ns, est.q1, est.q2, est.q3)
         self.estimate_pub.publish(msg)
-        # odom only when someone listens (another robot's obstacle node, a recorder, RViz):
-        # building and publishing it cost ~100 us in the lockstep chain (measured)
+        # odom and TF only when someone listens (another robot's obstacle node, a recorder,
+        # RViz), and as CDR bytes (ballbot_msgs_py.state_cdr): rclpy's objects for the two
+        # cost ~100 us in the lockstep chain (measured)
         odom = None
-        want_tf = self.tf_pub.get_subscription_count() > 0
-        if want_tf or self.odom_pub.get_subscription_count() > 0:
-            odom = odometry_msg(stamp_ns, est.state,
+        if self.odom_pub.get_subscription_count() > 0:
+            odom = odometry_cdr(stamp_ns, est.state,
                                 pose_covariance=pose_covariance_from_q(self._residual_var))
             self.odom_pub.publish(odom)
-            if want_tf:
-                self.tf_pub.publish(TFMessage(transforms=[odometry_transform(odom)]))
+        if self.tf_pub.get_subscription_count() > 0:
+            self.tf_pub.publish(tf_cdr(stamp_ns, [
+                odometry_transform_of(est.state, topics.ODOM_FRAME, topics.BASE_FRAME)]))
         self._last_published = (stamp_ns, msg, odom)
         self.counts["published"] += 1
 

@@ -33,12 +33,14 @@ _UINT32 = struct.Struct("<I")
 _POSE = struct.Struct("<7d")
 
 
-def _string(text: str) -> bytes:
+def encode_string(text: str) -> bytes:
+    """A CDR string: its length with the NUL, the UTF-8 bytes, the NUL."""
     data = text.encode("utf-8")
     return _UINT32.pack(len(data) + 1) + data + b"\x00"
 
 
-def _pad(buffer: bytearray, alignment: int) -> None:
+def pad(buffer: bytearray, alignment: int) -> None:
+    """Zero bytes up to the next multiple of ``alignment``, counted after the encapsulation."""
     buffer += b"\x00" * (-(len(buffer) - len(ENCAPSULATION)) % alignment)
 
 
@@ -81,16 +83,16 @@ def path_cdr(times_ns: Sequence[int], positions: Any, frame_id: str = ODOM_FRAME
         On a shape that does not match ``times_ns``, or a non-finite position.
     """
     pos = path_positions(times_ns, positions)
-    frame = _string(frame_id)
+    frame = encode_string(frame_id)
     out = bytearray(ENCAPSULATION)
     out += _STAMP.pack(*split_ns(int(stamp_ns)))
     out += frame
-    _pad(out, 4)
+    pad(out, 4)
     out += _UINT32.pack(len(times_ns))
     for t, (x, y, z) in zip(times_ns, pos.tolist()):
-        _pad(out, 4)
+        pad(out, 4)
         out += _STAMP.pack(*split_ns(int(t)))
         out += frame
-        _pad(out, 8)
+        pad(out, 8)
         out += _POSE.pack(x, y, z, 0.0, 0.0, 0.0, 1.0)
     return bytes(out)

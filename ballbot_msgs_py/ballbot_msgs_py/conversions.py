@@ -236,6 +236,24 @@ def rotation_matrix(phi_x: float, phi_y: float, phi_z: float) -> np.ndarray:
 
 
 # ---- odometry -----------------------------------------------------------------------------------
+def odometry_values(x: Any) -> tuple[float, ...]:
+    """The 13 numbers of state x (10,)'s Odometry: position (3), orientation (x, y, z, w), the
+    linear twist in the body frame ``R^T (x_dot, y_dot, 0)`` (3) and the body angular velocity
+    (3); the one home of that conversion (:func:`odometry_msg`, ``ballbot_msgs_py.state_cdr``)."""
+    x = _check(x, 10, "x")
+    phi_x, phi_y, phi_z = float(x[2]), float(x[3]), float(x[4])
+    qx, qy, qz, qw = euler_to_quaternion(phi_x, phi_y, phi_z)
+    r = rotation_matrix(phi_x, phi_y, phi_z)
+    vx, vy = float(x[5]), float(x[6])
+    # omega = euler_rate_matrix(phi) @ phi_dot, written out (this runs at 100 Hz per robot)
+    cy, sy = math.cos(phi_y), math.sin(phi_y)
+    cz, sz = math.cos(phi_z), math.sin(phi_z)
+    dx, dy, dz = float(x[7]), float(x[8]), float(x[9])
+    return (float(x[0]), float(x[1]), 0.0, qx, qy, qz, qw,
+            r[0, 0] * vx + r[1, 0] * vy, r[0, 1] * vx + r[1, 1] * vy, r[0, 2] * vx + r[1, 2] * vy,
+            cy * cz * dx + sz * dy, -cy * sz * dx + cz * dy, sy * dx + dz)
+
+
 def odometry_msg(stamp_ns: int, x: Any, frame_id: str = ODOM_FRAME,
                  child_frame_id: str = BASE_FRAME, pose_covariance: Any = None,
                  twist_covariance: Any = None) -> Odometry:
@@ -244,32 +262,23 @@ def odometry_msg(stamp_ns: int, x: Any, frame_id: str = ODOM_FRAME,
     ``pose_covariance`` / ``twist_covariance``: 36 values (row-major 6x6 over x, y, z, rotation
     about X, Y, Z) or None for all zeros.
     """
-    x = _check(x, 10, "x")
+    v = odometry_values(x)
     msg = Odometry()
     msg.header.stamp = ns_to_stamp(stamp_ns)
     msg.header.frame_id = frame_id
     msg.child_frame_id = child_frame_id
     pos = msg.pose.pose.position
-    pos.x, pos.y, pos.z = float(x[0]), float(x[1]), 0.0
+    pos.x, pos.y, pos.z = v[0:3]
     ori = msg.pose.pose.orientation
-    ori.x, ori.y, ori.z, ori.w = euler_to_quaternion(float(x[2]), float(x[3]), float(x[4]))
+    ori.x, ori.y, ori.z, ori.w = v[3:7]
     if pose_covariance is not None:
         msg.pose.covariance = _to_array(pose_covariance, 36, "pose_covariance")
     if twist_covariance is not None:
         msg.twist.covariance = _to_array(twist_covariance, 36, "twist_covariance")
-    # linear twist in base_link: R^T (x_dot, y_dot, 0)
-    r = rotation_matrix(float(x[2]), float(x[3]), float(x[4]))
-    vx, vy = float(x[5]), float(x[6])
     lin = msg.twist.twist.linear
-    lin.x = r[0, 0] * vx + r[1, 0] * vy
-    lin.y = r[0, 1] * vx + r[1, 1] * vy
-    lin.z = r[0, 2] * vx + r[1, 2] * vy
-    # omega = euler_rate_matrix(phi) @ phi_dot, written out (this runs at 100 Hz per robot)
-    cy, sy = math.cos(x[3]), math.sin(x[3])
-    cz, sz = math.cos(x[4]), math.sin(x[4])
-    dx, dy, dz = float(x[7]), float(x[8]), float(x[9])
+    lin.x, lin.y, lin.z = v[7:10]
     ang = msg.twist.twist.angular
-    ang.x, ang.y, ang.z = cy * cz * dx + sz * dy, -cy * sz * dx + cz * dy, sy * dx + dz
+    ang.x, ang.y, ang.z = v[10:13]
     return msg
 
 

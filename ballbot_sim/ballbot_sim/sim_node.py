@@ -56,7 +56,6 @@ from rosgraph_msgs.msg import Clock
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import JointState
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import TransformStamped
 from tf2_msgs.msg import TFMessage
 
 from ballbot_msgs_py import conversions as cv
@@ -66,6 +65,7 @@ from ballbot_msgs_py.node_runtime import run_node
 from ballbot_msgs_py.qos import CLOCK, DIAGNOSTICS, STREAM, TF, subscribe
 from ballbot_msgs_py.resources import config_file
 from ballbot_msgs_py.scenario import load_scenario
+from ballbot_msgs_py.state_cdr import Transform, odometry_cdr, odometry_transform_of, tf_cdr
 from ballbot_sim.errors import EXIT_SIM_ERROR, SimError
 from ballbot_sim.dynamics import BallbotModel
 from ballbot_sim.lockstep import LockstepGate, Verdict
@@ -198,14 +198,14 @@ class SimNode(Node):
                     self._joint_pubs[i].publish(cv.wheel_joint_state(
                         t_ns, self._wheel_angle[i], self._wheel_speed[i], self.core.u[i]))
                 # only when someone listens (a recorder, RViz): it is on the lockstep path
-                want_tf = self._gt_tf_pubs[i].get_subscription_count() > 0
-                if want_tf or self._gt_odom_pubs[i].get_subscription_count() > 0:
-                    odom = cv.odometry_msg(t_ns, x)
-                    self._gt_odom_pubs[i].publish(odom)
-                    if want_tf:
-                        self._gt_tf_pubs[i].publish(TFMessage(transforms=[
-                            cv.odometry_transform(odom, topics.GROUND_TRUTH_FRAME),
-                            *self._wheel_transforms(odom.header.stamp, i)]))
+                # as CDR bytes (ballbot_msgs_py.state_cdr): with a recorder they go out at every
+                # ground-truth instant, and rclpy's objects cost 100 us for the two
+                if self._gt_odom_pubs[i].get_subscription_count() > 0:
+                    self._gt_odom_pubs[i].publish(odometry_cdr(t_ns, x))
+                if self._gt_tf_pubs[i].get_subscription_count() > 0:
+                    self._gt_tf_pubs[i].publish(tf_cdr(t_ns, [
+                        odometry_transform_of(x, topics.ODOM_FRAME, topics.GROUND_TRUTH_FRAME),
+                        *self._wheel_transforms(i)]))
         if t_ns > 0 and self.core.is_diagnostics_instant(t_ns):
             self._publish_diagnostics("running")
         self._gate.sent(time.monotonic_ns())
@@ -219,15 +219,10 @@ class SimNode(Node):
         if self._wheel_speed is None or t_ns > self._wheel_t_ns:
             self._wheel_speed, self._wheel_t_ns = speed, t_ns
 
-    def _wheel_transforms(self, stamp, robot: int) -> list[TransformStamped]:
-        out = []
-        for k, angle in enumerate(self._wheel_angle[robot], start=1):
-            tf = TransformStamped(child_frame_id=f"wheel_{k}_link")
-            tf.header.stamp, tf.header.frame_id = stamp, f"wheel_{k}_mount"
-            r = tf.transform.rotation
-            r.x, r.y, r.z, r.w = wheel_quaternion(float(angle))
-            out.append(tf)
-        return out
+    def _wheel_transforms(self, robot: int) -> list[Transform]:
+        return [(f"wheel_{k}_mount", f"wheel_{k}_link", (0.0, 0.0, 0.0),
+                 wheel_quaternion(float(angle)))
+                for k, angle in enumerate(self._wheel_angle[robot], start=1)]
 
     def _publish_diagnostics(self, state: str, level: str = "OK") -> None:
         core = self.core
