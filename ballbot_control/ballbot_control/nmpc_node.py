@@ -367,7 +367,7 @@ class NmpcNode(Node):
                                 + int(round(freshness.delay * NS)), reference, obstacles)
         states = result.states
         # built only when someone listens (RViz, a recorder): it costs the controller's core
-        if self.path_pub.get_subscription_count() > 0 and np.all(np.isfinite(states)):
+        if self.path_pub.get_subscription_count() > 0 and np.isfinite(states).all():
             times = [estimate.stamp_ns + int(round(t * NS))
                      for t in self.controller.problem.node_times]
             self.path_pub.publish(path_cdr(times, states[:, 0:2], self.config.frame_id,

@@ -55,7 +55,7 @@ def path_positions(times_ns: Sequence[int], positions: Any) -> np.ndarray:
     pos = np.asarray(positions, dtype=np.float64)
     if pos.ndim != 2 or pos.shape[1] not in (2, 3) or pos.shape[0] != len(times_ns):
         raise MessageError(f"path: positions of shape {pos.shape} for {len(times_ns)} times")
-    if not np.all(np.isfinite(pos)):
+    if not np.isfinite(pos).all():
         raise MessageError("path: non-finite position")
     if pos.shape[1] == 2:
         pos = np.column_stack([pos, np.zeros(len(pos))])

@@ -58,12 +58,17 @@ def _to_array(values: Any, size: int, what: str) -> array.array:
     return out
 
 
+_EMPTY = np.zeros(0)
+
+
 def _from_field(values: Sequence[float], size: int, what: str,
                 order: list[int] | None) -> np.ndarray:
     if len(values) != size:
         raise MessageError(f"{what}: expected {size} values, got {len(values)}")
+    if not size:
+        return _EMPTY.copy()
     a = np.array(values, dtype=np.float64)
-    if not np.all(np.isfinite(a)):
+    if not np.isfinite(a).all():
         raise MessageError(f"{what}: non-finite value")
     return a if order is None else a[order]
 
@@ -316,7 +321,7 @@ def parse_odometry(msg: Odometry) -> tuple[int, np.ndarray]:
     p, o = msg.pose.pose.position, msg.pose.pose.orientation
     lin, ang = msg.twist.twist.linear, msg.twist.twist.angular
     raw = np.array([p.x, p.y, o.x, o.y, o.z, o.w, lin.x, lin.y, lin.z, ang.x, ang.y, ang.z])
-    if not np.all(np.isfinite(raw)):
+    if not np.isfinite(raw).all():
         raise MessageError("odometry: non-finite value")
     phi = quaternion_to_euler(o.x, o.y, o.z, o.w)
     e = euler_rate_matrix(*phi)
@@ -356,7 +361,7 @@ def parse_path(msg: Path, dim: int = 2) -> tuple[np.ndarray, np.ndarray]:
     times = np.array([stamp_to_ns(p.header.stamp) for p in msg.poses], dtype=np.int64)
     pos = np.array([[p.pose.position.x, p.pose.position.y, p.pose.position.z]
                     for p in msg.poses], dtype=np.float64).reshape(-1, 3)
-    if not np.all(np.isfinite(pos)):
+    if not np.isfinite(pos).all():
         raise MessageError("path: non-finite position")
     return times, pos[:, :dim]
 

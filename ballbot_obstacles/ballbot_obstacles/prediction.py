@@ -207,7 +207,7 @@ class SlidingWindowEstimator:
         p = np.asarray(positions, dtype=float).reshape(self.n_obstacles, 2)
         t = float(t)
         latest = self.latest_time
-        if not math.isfinite(t) or not np.all(np.isfinite(p)) or (latest is not None and t <= latest):
+        if not math.isfinite(t) or not np.isfinite(p).all() or (latest is not None and t <= latest):
             return False
         cap = self.config.max_samples
         if self._count == cap:

@@ -154,7 +154,7 @@ class ObstacleWorld:
         p = np.asarray(position, dtype=float).reshape(2)
         v = np.asarray(velocity, dtype=float).reshape(2)
         track = self._tracks[index]
-        if not (np.all(np.isfinite(p)) and np.all(np.isfinite(v))):
+        if not (np.isfinite(p).all() and np.isfinite(v).all()):
             return False
         if track.stamp_ns is not None and stamp_ns < track.stamp_ns:
             return False
@@ -211,5 +211,5 @@ class ObstacleWorld:
 
     def snapshot_is_finite(self, snap: Snapshot) -> bool:
         """True when every broadcast number is finite (guards the publisher)."""
-        return bool(np.all(np.isfinite(snap.positions)) and np.all(np.isfinite(snap.velocities))
+        return bool(np.isfinite(snap.positions).all() and np.isfinite(snap.velocities).all()
                     and all(math.isfinite(r) for r in snap.radii))

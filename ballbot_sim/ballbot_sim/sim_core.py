@@ -301,7 +301,7 @@ class SimCore:
 
     def finite(self) -> bool:
         """Whether every plant's state is finite."""
-        return bool(np.all(np.isfinite(self.x)))
+        return bool(np.isfinite(self.x).all())
 
     def is_control_instant(self, t_ns: int) -> bool:
         return t_ns % self.ctrl_ns == 0

@@ -324,7 +324,7 @@ class ExtendedStateObserver:
         inputs[1] = (y - self._y_prev) / disc.dt if self.config.measurement_hold == "foh" else 0.0
         inputs[2] = v
         z = disc.phi @ self._z + disc.gamma @ inputs
-        if not np.all(np.isfinite(z)):
+        if not np.isfinite(z).all():
             raise InputError("observer state became non-finite; input rejected")
         self._z = z
         self._y_prev = y
@@ -355,6 +355,6 @@ def _as_vector(value, n: int, what: str) -> np.ndarray:
         raise InputError(f"{what}: expected {n} numbers, got {value!r}") from None
     if arr.shape != (n,):
         raise InputError(f"{what}: expected {n} numbers, got {arr.size}")
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         raise InputError(f"{what}: non-finite value in {arr.tolist()}")
     return arr

@@ -133,7 +133,7 @@ class Nmpc:
         except RuntimeError:
             w, ok = None, False
         self.reset()
-        if keep and ok and np.all(np.isfinite(w)):
+        if keep and ok and np.isfinite(w).all():
             self._w, self._w_t_ns = w, 0
         self.steps = 0
         self.fallback.count_shifted = self.fallback.count_lqr = 0
@@ -149,7 +149,7 @@ class Nmpc:
         x = self._rk4(x0, self.u_last, 0.0, delay)
         x[0:N_Q] += 0.5 * delay * delay * d_hat
         x[N_Q:] += delay * d_hat
-        return x if np.all(np.isfinite(x)) else np.asarray(x0, dtype=float)
+        return x if np.isfinite(x).all() else np.asarray(x0, dtype=float)
 
     def known_acceleration(self, x: np.ndarray) -> np.ndarray:
         """The nominal model's ``f_known(x) = -M^-1 (C q_dot + G)`` (5,) at ``x`` (10,): what
@@ -243,11 +243,11 @@ class Nmpc:
         t_ns = int(estimate.stamp_ns)
         x0 = np.asarray(estimate.x, dtype=float).reshape(N_X)
         d_hat = np.asarray(estimate.d_hat, dtype=float).reshape(N_Q)
-        if not cfg.use_disturbance_compensation or not np.all(np.isfinite(d_hat)):
+        if not cfg.use_disturbance_compensation or not np.isfinite(d_hat).all():
             d_hat = np.zeros(N_Q)
         d_hat = self.filter_disturbance(d_hat, t_ns)
         t0 = time.perf_counter()
-        if not np.all(np.isfinite(x0)):
+        if not np.isfinite(x0).all():
             u = self.fallback.lqr(x0)
             self.fallback.count_lqr += 1
             return self._result(u, None, "non-finite estimate", False, 0, 0.0, None, "lqr")
@@ -281,7 +281,7 @@ class Nmpc:
                 w, ok, status, iters = w0, False, f"solver error: {exc}"[:200], 0
         solve_time = time.perf_counter() - t0
         late = cfg.time_budget is not None and solve_time > cfg.time_budget
-        ok = ok and w is not None and np.all(np.isfinite(w))
+        ok = ok and w is not None and np.isfinite(w).all()
         if ok and not self._plausible(w):
             ok, status = False, "plan diverged (tilt, speed or CBF slack out of range)"
         self.steps += 1
@@ -320,7 +320,7 @@ class Nmpc:
         t_ns = int(t_ns)
         w0 = self._shifted(t_ns)
         x_pred = w0[pr.ix[0]]
-        if not np.all(np.isfinite(w0)):
+        if not np.isfinite(w0).all():
             return False
         x_ref_sampled = self._sample(reference, t_ns)
         p, rel, blocked, ids = self._pose(t_ns, x_pred, self._d_filtered, reference,

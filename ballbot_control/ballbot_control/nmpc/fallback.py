@@ -101,7 +101,7 @@ class Fallback:
     def lqr(self, x) -> np.ndarray:
         """Balance-and-brake LQR torque (3,) at state ``x`` (10,)."""
         x = np.asarray(x, dtype=float).reshape(N_X)
-        if not np.all(np.isfinite(x)):
+        if not np.isfinite(x).all():
             return np.zeros(N_U)
         if self.hold is None:
             self.hold = np.zeros(N_X)

@@ -104,7 +104,7 @@ class QpBackend:
         sol = self.qp(**args)
         stats = self.qp.stats()
         if self.backup_qp is not None and (
-                not stats.get("success", False) or not np.all(np.isfinite(np.asarray(sol["x"])))):
+                not stats.get("success", False) or not np.isfinite(np.asarray(sol["x"])).all()):
             self.backup_solves += 1
             args = dict(args, lam_a0=np.zeros(self.n_g), lam_x0=np.zeros(self.n_w))
             sol = self.backup_qp(**args)
@@ -207,7 +207,7 @@ class BufferedQp:
             stats = self._qp_buffer.stats()
         x = self.results["x"]
         if self.backend.backup_qp is not None and (
-                not stats.get("success", False) or not np.all(np.isfinite(x))):
+                not stats.get("success", False) or not np.isfinite(x).all()):
             self.backend.backup_solves += 1
             qp = self.backend.qp
             args = {k: self.args[k] for k in ("g", "lba", "uba", "lbx", "ubx", "x0")}

@@ -381,7 +381,7 @@ class RtiSolver:
                 sol_x, lam_a, lam_x, stats = self._reference_qp(w, p)
             dw = self.layout.to_problem_order(sol_x)
             done += 1
-            if not stats.get("success", False) or not np.all(np.isfinite(dw)):
+            if not stats.get("success", False) or not np.isfinite(dw).all():
                 ok, status = False, f"qp failed: {stats.get('return_status', 'unknown')}"
                 break
             w = w + dw

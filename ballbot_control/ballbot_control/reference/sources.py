@@ -161,7 +161,7 @@ class VelocityReference:
 
 
 def _finite(*arrays) -> bool:
-    return all(np.all(np.isfinite(np.asarray(a, dtype=float))) for a in arrays)
+    return all(np.isfinite(np.asarray(a, dtype=float)).all() for a in arrays)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -55,7 +55,7 @@ class TimedPath:
         p = np.asarray(points, dtype=float).reshape(-1, 2)
         if t.size == 0 or t.size != p.shape[0]:
             raise ValueError(f"times ({t.size}) and points ({p.shape[0]}) must be equal and >= 1")
-        if not (np.all(np.isfinite(t)) and np.all(np.isfinite(p)) and np.isfinite(yaw)):
+        if not (np.isfinite(t).all() and np.isfinite(p).all() and np.isfinite(yaw)):
             raise ValueError("times, points and yaw must be finite")
         if np.any(np.diff(t) <= 0.0):
             raise ValueError("times must be strictly increasing")

@@ -61,7 +61,7 @@ def windowed_speed(t: np.ndarray, v: np.ndarray, window: float = HOLD_WINDOW_S) 
 def max_speed(q_dot: np.ndarray) -> float | None:
     """Largest planar speed [m/s]; None without samples or when it is not finite."""
     speeds = planar_speeds(q_dot)
-    if speeds.size == 0 or not np.all(np.isfinite(speeds)):
+    if speeds.size == 0 or not np.isfinite(speeds).all():
         return None
     return float(speeds.max())
 

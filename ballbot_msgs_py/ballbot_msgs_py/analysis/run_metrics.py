@@ -233,7 +233,7 @@ def summarize(*, scenario, times: np.ndarray, q: np.ndarray, robot_index: int = 
         out["final_error_m"] = _finite_or_none(err[-1])
         out["tracking_rmse_m"] = _finite_or_none(np.sqrt(np.mean(err ** 2)))
     tilt = tilt_deg(q[:, 2], q[:, 3])
-    out["max_tilt_deg"] = _finite_or_none(np.max(tilt)) if np.all(np.isfinite(tilt)) else None
+    out["max_tilt_deg"] = _finite_or_none(np.max(tilt)) if np.isfinite(tilt).all() else None
     return out
 
 
