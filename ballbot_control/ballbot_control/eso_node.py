@@ -41,9 +41,10 @@ from ballbot_msgs_py import topics
 from ballbot_msgs_py.config import require
 from ballbot_msgs_py.conversions import (MessageError, diagnostic_array, diagnostic_status,
                                          parse_measurement, parse_torque_cmd,
-                                         pose_covariance_from_q, state_msg)
+                                         pose_covariance_from_q)
 from ballbot_msgs_py.node_runtime import run_node
-from ballbot_msgs_py.state_cdr import odometry_cdr, odometry_transform_of, tf_cdr
+from ballbot_msgs_py.message_cdr import (odometry_cdr, odometry_transform_of, state_msg_cdr,
+                                         tf_cdr)
 from ballbot_msgs_py.stamps import NS_PER_S, stamp_to_ns
 from ballbot_msgs_py.qos import (DIAGNOSTICS, LATCHED, STREAM, STREAM_INPUT, TF, TF_STATIC,
                                  subscribe)
@@ -181,7 +182,7 @@ class EsoNode(Node):
         self._diag_period = int(round(config.diagnostics_period * NS))
         self._next_diag_ns: int | None = None
         self._last_bucket: int | None = None
-        self._last_published: tuple[int, JointState, bytes | None] | None = None
+        self._last_published: tuple[int, bytes, bytes | None] | None = None
         self.counts = {"processed": 0, "published": 0, "resent": 0, "dropped_measurements": 0,
                        "dropped_commands": 0, "uneven_periods": 0}
         self._residual_sq = 0.0
@@ -316,10 +317,10 @@ class EsoNode(Node):
             self._maybe_diagnostics(sample.stamp_ns)
 
     def _publish(self, stamp_ns: int, est) -> None:
-        msg = state_msg(stamp_ns, est.q1, est.q2, est.q3)
+        msg = state_msg_cdr(stamp_ns, est.q1, est.q2, est.q3)   # bytes: ~30 us less to publish
         self.estimate_pub.publish(msg)
         # odom and TF only when someone listens (another robot's obstacle node, a recorder,
-        # RViz), and as CDR bytes (ballbot_msgs_py.state_cdr): rclpy's objects for the two
+        # RViz), and as CDR bytes (ballbot_msgs_py.message_cdr): rclpy's objects for the two
         # cost ~100 us in the lockstep chain (measured)
         odom = None
         if self.odom_pub.get_subscription_count() > 0:

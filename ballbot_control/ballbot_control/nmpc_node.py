@@ -53,7 +53,8 @@ from ballbot_msgs_py import topics
 from ballbot_msgs_py.cdr import path_cdr
 from ballbot_msgs_py.config import require
 from ballbot_msgs_py.conversions import (MessageError, diagnostic_array, diagnostic_status,
-                                         parse_state, torque_cmd_msg)
+                                         parse_state)
+from ballbot_msgs_py.message_cdr import torque_cmd_cdr
 from ballbot_msgs_py.node_runtime import run_node
 from ballbot_msgs_py.obstacle_cdr import decode_cdr
 from ballbot_msgs_py.qos import DIAGNOSTICS, STREAM, qos_watch, subscribe
@@ -169,7 +170,7 @@ class NmpcNode(Node):
         self.diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, DIAGNOSTICS)
         subscribe(self, JointState, topics.ESTIMATE, self._on_estimate, STREAM)
         subscribe(self, MarkerArray, topics.OBSTACLES, self._on_obstacles, STREAM, raw=True)
-        self.last: tuple[int, JointState] | None = None
+        self.last: tuple[int, bytes] | None = None   # (stamp, the command sent for it)
         self.result = None
         self.counts = {"commands": 0, "resent": 0, "dropped_estimates": 0, "off_grid": 0,
                        "dropped_obstacles": 0, "obstacle_timeouts": 0, "rejected_obstacles": 0,
@@ -347,7 +348,7 @@ class NmpcNode(Node):
         else:
             result = self.controller.step(estimate, reference, obstacles, delay=freshness.delay)
         # the command first: everything below is bookkeeping the plant need not wait for
-        cmd = torque_cmd_msg(estimate.stamp_ns, result.u)
+        cmd = torque_cmd_cdr(estimate.stamp_ns, result.u)   # bytes: ~30 us less to publish
         self.cmd_pub.publish(cmd)
         self.last = (estimate.stamp_ns, cmd)
         self.counts["commands"] += 1

@@ -137,7 +137,7 @@ def parse_joint_state(msg: JointState, names: tuple[str, ...], position: int = 0
 # ---- measurement, estimate, ground-truth state, torque command ---------------------------------
 def measurement_msg(stamp_ns: int, q: Any) -> JointState:
     """``ballbot/measurement``: positions q (5,) only."""
-    return joint_state(stamp_ns, COORDINATE_NAMES, position=_check(q, 5, "q"))
+    return joint_state(stamp_ns, COORDINATE_NAMES, position=checked_vector(q, 5, "q"))
 
 
 def parse_measurement(msg: JointState) -> tuple[int, np.ndarray]:
@@ -148,15 +148,15 @@ def parse_measurement(msg: JointState) -> tuple[int, np.ndarray]:
 
 def state_msg(stamp_ns: int, q: Any, q_dot: Any, effort: Any = None) -> JointState:
     """Estimate (effort = q_hat_3, (5,)) or ground truth (no effort: None)."""
-    return joint_state(stamp_ns, COORDINATE_NAMES, position=_check(q, 5, "q"),
-                       velocity=_check(q_dot, 5, "q_dot"),
-                       effort=None if effort is None else _check(effort, 5, "effort"))
+    return joint_state(stamp_ns, COORDINATE_NAMES, position=checked_vector(q, 5, "q"),
+                       velocity=checked_vector(q_dot, 5, "q_dot"),
+                       effort=None if effort is None else checked_vector(effort, 5, "effort"))
 
 
 def wheel_joint_state(stamp_ns: int, angle: Any, speed: Any, torque: Any) -> JointState:
     """``joint_states``: wheel_1..3 angle [rad], speed [rad/s], applied torque [N m], (3,) each."""
-    return joint_state(stamp_ns, WHEEL_NAMES, position=_check(angle, 3, "angle"),
-                       velocity=_check(speed, 3, "speed"), effort=_check(torque, 3, "torque"))
+    return joint_state(stamp_ns, WHEEL_NAMES, position=checked_vector(angle, 3, "angle"),
+                       velocity=checked_vector(speed, 3, "speed"), effort=checked_vector(torque, 3, "torque"))
 
 
 def parse_wheel_joint_state(msg: JointState) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
@@ -175,7 +175,7 @@ def parse_state(msg: JointState, effort_size: int = 5
 
 def torque_cmd_msg(stamp_ns: int, u: Any) -> JointState:
     """``ballbot/wheel_torque_cmd``: name wheel_1..3, effort = u (3,) [N m]."""
-    return joint_state(stamp_ns, WHEEL_NAMES, effort=_check(u, 3, "u"))
+    return joint_state(stamp_ns, WHEEL_NAMES, effort=checked_vector(u, 3, "u"))
 
 
 def parse_torque_cmd(msg: JointState) -> tuple[int, np.ndarray]:
@@ -184,7 +184,8 @@ def parse_torque_cmd(msg: JointState) -> tuple[int, np.ndarray]:
     return stamp, u
 
 
-def _check(values: Any, size: int, what: str) -> np.ndarray:
+def checked_vector(values: Any, size: int, what: str) -> np.ndarray:
+    """``values`` as a float array of exactly ``size`` entries, else MessageError on ``what``."""
     a = np.asarray(values, dtype=np.float64).ravel()
     if a.size != size:
         raise MessageError(f"{what}: expected {size} values, got {a.size}")
@@ -244,8 +245,8 @@ def rotation_matrix(phi_x: float, phi_y: float, phi_z: float) -> np.ndarray:
 def odometry_values(x: Any) -> tuple[float, ...]:
     """The 13 numbers of state x (10,)'s Odometry: position (3), orientation (x, y, z, w), the
     linear twist in the body frame ``R^T (x_dot, y_dot, 0)`` (3) and the body angular velocity
-    (3); the one home of that conversion (:func:`odometry_msg`, ``ballbot_msgs_py.state_cdr``)."""
-    x = _check(x, 10, "x")
+    (3); the one home of that conversion (:func:`odometry_msg`, ``ballbot_msgs_py.message_cdr``)."""
+    x = checked_vector(x, 10, "x")
     phi_x, phi_y, phi_z = float(x[2]), float(x[3]), float(x[4])
     qx, qy, qz, qw = euler_to_quaternion(phi_x, phi_y, phi_z)
     r = rotation_matrix(phi_x, phi_y, phi_z)
@@ -305,7 +306,7 @@ def pose_covariance_from_q(q_variance: Any) -> np.ndarray:
     exactly); the rotations about X, Y, Z from the Euler angles' variances (equal to first order
     in the tilt, which stays within a few degrees). Cross terms are not estimated: 0.
     """
-    v = _check(q_variance, 5, "q_variance")
+    v = checked_vector(q_variance, 5, "q_variance")
     cov = np.zeros((6, 6))
     cov[0, 0], cov[1, 1] = v[0], v[1]
     cov[3, 3], cov[4, 4], cov[5, 5] = v[2], v[3], v[4]

@@ -65,7 +65,10 @@ from ballbot_msgs_py.node_runtime import run_node
 from ballbot_msgs_py.qos import CLOCK, DIAGNOSTICS, STREAM, TF, subscribe
 from ballbot_msgs_py.resources import config_file
 from ballbot_msgs_py.scenario import load_scenario
-from ballbot_msgs_py.state_cdr import Transform, odometry_cdr, odometry_transform_of, tf_cdr
+# the messages as CDR bytes: rclpy's objects cost ~30 us more a message (message_cdr)
+from ballbot_msgs_py.message_cdr import (Transform, measurement_cdr, odometry_cdr,
+                                         odometry_transform_of, state_msg_cdr, tf_cdr,
+                                         wheel_joint_state_cdr)
 from ballbot_sim.errors import EXIT_SIM_ERROR, SimError
 from ballbot_sim.dynamics import BallbotModel
 from ballbot_sim.lockstep import LockstepGate, Verdict
@@ -184,7 +187,7 @@ class SimNode(Node):
         if self.core.is_clock_instant(t_ns):
             self._clock_pub.publish(Clock(clock=cv.ns_to_stamp(t_ns)))
         for i, pub in enumerate(self._meas_pubs):
-            pub.publish(cv.measurement_msg(t_ns, states[i, :5]))
+            pub.publish(measurement_cdr(t_ns, states[i, :5]))
 
     def _publish_truth(self, t_ns: int, states: np.ndarray) -> None:
         """Ground truth, wheel joint states and diagnostics at t_ns, when due."""
@@ -192,13 +195,13 @@ class SimNode(Node):
             self._advance_wheels(t_ns, states)
             for i in range(self.core.n_robots):
                 x = states[i]
-                self._gt_state_pubs[i].publish(cv.state_msg(t_ns, x[:5], x[5:]))
+                self._gt_state_pubs[i].publish(state_msg_cdr(t_ns, x[:5], x[5:]))
                 # like odometry: built only for a listener (robot_state_publisher, a recorder)
                 if self._joint_pubs[i].get_subscription_count() > 0:
-                    self._joint_pubs[i].publish(cv.wheel_joint_state(
+                    self._joint_pubs[i].publish(wheel_joint_state_cdr(
                         t_ns, self._wheel_angle[i], self._wheel_speed[i], self.core.u[i]))
                 # only when someone listens (a recorder, RViz): it is on the lockstep path
-                # as CDR bytes (ballbot_msgs_py.state_cdr): with a recorder they go out at every
+                # as CDR bytes (ballbot_msgs_py.message_cdr): with a recorder they go out at every
                 # ground-truth instant, and rclpy's objects cost 100 us for the two
                 if self._gt_odom_pubs[i].get_subscription_count() > 0:
                     self._gt_odom_pubs[i].publish(odometry_cdr(t_ns, x))
@@ -322,7 +325,7 @@ class SimNode(Node):
         self._resends += 1
         self._clock_pub.publish(Clock(clock=cv.ns_to_stamp(t_ns)))
         for i in waiting:
-            self._meas_pubs[i].publish(cv.measurement_msg(t_ns, self.core.x[i, :5]))
+            self._meas_pubs[i].publish(measurement_cdr(t_ns, self.core.x[i, :5]))
         self._gate.sent(time.monotonic_ns())
         self._warn("resend", f"no command for t = {t_ns / 1e9:.3f} s within "
                    f"{self.config.resend_timeout:g} s; measurement re-sent ({self._resends} so far)")
