@@ -28,15 +28,16 @@ from ballbot_msgs_py.topics import ODOM_FRAME
 #: CDR_LE encapsulation: representation id 0x0001, options 0.
 ENCAPSULATION = b"\x00\x01\x00\x00"
 
-_STAMP = struct.Struct("<iI")
-_UINT32 = struct.Struct("<I")
-_POSE = struct.Struct("<7d")
+#: builtin_interfaces/Time; a uint32 (lengths, counts); geometry_msgs/Pose (7 float64)
+STAMP = struct.Struct("<iI")
+UINT32 = struct.Struct("<I")
+POSE = struct.Struct("<7d")
 
 
 def encode_string(text: str) -> bytes:
     """A CDR string: its length with the NUL, the UTF-8 bytes, the NUL."""
     data = text.encode("utf-8")
-    return _UINT32.pack(len(data) + 1) + data + b"\x00"
+    return UINT32.pack(len(data) + 1) + data + b"\x00"
 
 
 def pad(buffer: bytearray, alignment: int) -> None:
@@ -85,14 +86,14 @@ def path_cdr(times_ns: Sequence[int], positions: Any, frame_id: str = ODOM_FRAME
     pos = path_positions(times_ns, positions)
     frame = encode_string(frame_id)
     out = bytearray(ENCAPSULATION)
-    out += _STAMP.pack(*split_ns(int(stamp_ns)))
+    out += STAMP.pack(*split_ns(int(stamp_ns)))
     out += frame
     pad(out, 4)
-    out += _UINT32.pack(len(times_ns))
+    out += UINT32.pack(len(times_ns))
     for t, (x, y, z) in zip(times_ns, pos.tolist()):
         pad(out, 4)
-        out += _STAMP.pack(*split_ns(int(t)))
+        out += STAMP.pack(*split_ns(int(t)))
         out += frame
         pad(out, 8)
-        out += _POSE.pack(x, y, z, 0.0, 0.0, 0.0, 1.0)
+        out += POSE.pack(x, y, z, 0.0, 0.0, 0.0, 1.0)
     return bytes(out)

@@ -20,15 +20,12 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from ballbot_msgs_py.cdr import ENCAPSULATION, encode_string, pad
+from ballbot_msgs_py.cdr import ENCAPSULATION, POSE, STAMP, UINT32, encode_string, pad
 from ballbot_msgs_py.conversions import checked_vector, odometry_values
 from ballbot_msgs_py.errors import MessageError
 from ballbot_msgs_py.stamps import split_ns
 from ballbot_msgs_py.topics import BASE_FRAME, COORDINATE_NAMES, ODOM_FRAME, WHEEL_NAMES
 
-_STAMP = struct.Struct("<iI")
-_UINT32 = struct.Struct("<I")
-_POSE = struct.Struct("<7d")
 _TWIST = struct.Struct("<6d")
 _COVARIANCE = struct.Struct("<36d")
 _ZERO_COVARIANCE = bytes(_COVARIANCE.size)
@@ -56,12 +53,12 @@ def odometry_cdr(stamp_ns: int, x: Any, frame_id: str = ODOM_FRAME,
     serialized (same arguments)."""
     v = odometry_values(x)
     out = bytearray(ENCAPSULATION)
-    out += _STAMP.pack(*split_ns(int(stamp_ns)))
+    out += STAMP.pack(*split_ns(int(stamp_ns)))
     out += encode_string(frame_id)
     pad(out, 4)
     out += encode_string(child_frame_id)
     pad(out, 8)
-    out += _POSE.pack(*v[0:7])
+    out += POSE.pack(*v[0:7])
     out += _covariance(pose_covariance, "pose_covariance")
     out += _TWIST.pack(*v[7:13])
     out += _covariance(twist_covariance, "twist_covariance")
@@ -77,9 +74,9 @@ def odometry_transform_of(x: Any, frame_id: str, child_frame_id: str) -> Transfo
 
 def tf_cdr(stamp_ns: int, transforms: Sequence[Transform]) -> bytes:
     """tf2_msgs/TFMessage as CDR bytes: every transform stamped ``stamp_ns``."""
-    stamp = _STAMP.pack(*split_ns(int(stamp_ns)))
+    stamp = STAMP.pack(*split_ns(int(stamp_ns)))
     out = bytearray(ENCAPSULATION)
-    out += _UINT32.pack(len(transforms))
+    out += UINT32.pack(len(transforms))
     for parent, child, translation, rotation in transforms:
         pad(out, 4)
         out += stamp
@@ -87,7 +84,7 @@ def tf_cdr(stamp_ns: int, transforms: Sequence[Transform]) -> bytes:
         pad(out, 4)
         out += encode_string(child)
         pad(out, 8)
-        out += _POSE.pack(*translation, *rotation)
+        out += POSE.pack(*translation, *rotation)
     return bytes(out)
 
 
@@ -97,7 +94,7 @@ def _name_block(frame_id: str, names: tuple[str, ...]) -> bytes:
         out = bytearray(ENCAPSULATION + bytes(8))      # stamp placeholder: alignment as sent
         out += encode_string(frame_id)
         pad(out, 4)
-        out += _UINT32.pack(len(names))
+        out += UINT32.pack(len(names))
         for name in names:
             pad(out, 4)
             out += encode_string(name)
@@ -112,15 +109,15 @@ def joint_state_cdr(stamp_ns: int, names: tuple[str, ...], position: Any = None,
     """sensor_msgs/JointState as CDR bytes: :func:`~ballbot_msgs_py.conversions.joint_state`,
     serialized; each of position / velocity / effort is None (empty) or an array."""
     out = bytearray(ENCAPSULATION)
-    out += _STAMP.pack(*split_ns(int(stamp_ns)))
+    out += STAMP.pack(*split_ns(int(stamp_ns)))
     out += _name_block(frame_id, tuple(names))
     for values in (position, velocity, effort):
         pad(out, 4)
         if values is None:
-            out += _UINT32.pack(0)
+            out += UINT32.pack(0)
             continue
         a = np.ascontiguousarray(values, dtype=np.float64).ravel()
-        out += _UINT32.pack(a.size)
+        out += UINT32.pack(a.size)
         if a.size:
             pad(out, 8)
             out += a.astype("<f8", copy=False).tobytes()
