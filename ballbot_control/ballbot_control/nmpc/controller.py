@@ -358,11 +358,12 @@ class Nmpc:
         """Whether the solution ``w`` is a plan at all (see :data:`PLAN_TILT_SANITY`)."""
         pr = self.problem
         states = pr.states(w)
-        if np.max(np.abs(states[:, 2:4])) > PLAN_TILT_SANITY:
+        # ndarray methods, not np.max: its wrapper is a few us a call, on every step
+        if np.abs(states[:, 2:4]).max() > PLAN_TILT_SANITY:
             return False
-        if np.max(np.hypot(states[:, 5], states[:, 6])) > PLAN_SPEED_SANITY * self.config.speed_limit:
+        if np.hypot(states[:, 5], states[:, 6]).max() > PLAN_SPEED_SANITY * self.config.speed_limit:
             return False
-        return not (self.n_slots and np.max(pr.slacks(w)) > PLAN_SLACK_SANITY)
+        return not (self.n_slots and pr.slacks(w).max() > PLAN_SLACK_SANITY)
 
     def fallback_step(self, estimate: StateEstimate, status: str) -> NmpcResult:
         """No solve (e.g. a stale real-time estimate): the LQR on the estimate, counted.
@@ -406,7 +407,7 @@ class Nmpc:
             slack = math.nan
         else:
             states, inputs = pr.states(w), pr.inputs(w)
-            slack = float(np.max(pr.slacks(w))) if self.n_slots else 0.0
+            slack = float(pr.slacks(w).max()) if self.n_slots else 0.0
         min_h = math.inf
         if rel is not None and rel.count and w is not None:
             slots = rel.slots.reshape(-1, cbf.SLOT_SIZE)[:rel.count]

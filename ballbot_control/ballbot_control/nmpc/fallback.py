@@ -85,7 +85,7 @@ class Fallback:
         """Finite torques within the bounds (non-finite entries -> 0)."""
         u = np.asarray(u, dtype=float).reshape(N_U).copy()
         u[~np.isfinite(u)] = 0.0
-        return np.clip(u, -self.torque_limit, self.torque_limit)
+        return u.clip(-self.torque_limit, self.torque_limit)   # the method: no np.clip wrapper
 
     def command(self, x: np.ndarray, t_ns: int) -> tuple[np.ndarray, str]:
         """The fallback torque (3,) at state ``x`` and time ``t_ns``, and which kind was used."""

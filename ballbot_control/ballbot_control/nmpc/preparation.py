@@ -124,7 +124,7 @@ def judge(prepared: Preparation | None, t_ns: int, x_ref_sampled: np.ndarray,
             ("disturbance", d_hat, prepared.d_hat, tolerances.disturbance)):
         now = np.asarray(now, dtype=float)
         # a NaN never counts as unchanged
-        if now.shape != then.shape or not np.max(np.abs(now - then)) <= tol:
+        if now.shape != then.shape or not np.abs(now - then).max() <= tol:
             return reason
     return ""
 
