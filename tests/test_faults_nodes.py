@@ -99,8 +99,10 @@ def test_sigkill_of_each_node_is_named_and_the_run_stops(tmp_path, victim):
 
 def _start_graph(tmp_path, probe_node: Probe, scenario: Path, duration: float, mode: str = "lockstep",
                  nmpc_args=(), eso_args=(), sim_args=(), with_obstacles=True,
-                 plan: bool = True, relay: NodeProcess | None = None) -> dict:
-    """Start nmpc, obstacles, ESO and sim nodes (the sim last). ``relay``: a
+                 plan: bool = True, relay: NodeProcess | None = None,
+                 ready=None) -> dict:
+    """Start nmpc, obstacles, ESO and sim nodes (the sim last), the sim once ``ready()`` (if
+    given) holds, e.g. the controller has matched a test's input publisher. ``relay``: a
     :mod:`tests.delay_relay` between the sim and the ESO, which the sim's peer wait cannot see
     through; the sim starts only once the ESO has matched the relay's output, else the run starts without
     an observer (its first estimate came 0.3 s late, measured) and the fault injected is not
@@ -139,6 +141,9 @@ def _start_graph(tmp_path, probe_node: Probe, scenario: Path, duration: float, m
         _wait_for(lambda: probe_node.node.count_publishers(tp.ESTIMATE) > 0
                   and probe_node.node.count_subscribers(tp.ESTIMATE) >= 1, 60)
         time.sleep(1.0)
+    if ready is not None:
+        assert _wait_for(ready, 60), "the graph's inputs were not matched within 60 s"
+        time.sleep(0.5)     # the matched subscription's side of discovery as well
     procs["sim"] = NodeProcess("ballbot_sim.sim_node", ROS + [
         "-p", f"duration:={duration}", "-p", f"mode:={mode}", "-p", f"initial_state:={init}",
         *sim_args], tmp_path)

@@ -60,7 +60,10 @@ def test_stale_cmd_vel_stops_holds_and_resumes(probe, node_processes, tmp_path, 
 
     p = probe("safe_stop_cmd_vel", attacker=False)
     pub = p.node.create_publisher(Twist, topics.CMD_VEL, 10)
-    procs = _start_graph(tmp_path, p, PAPER_STATIC, 14.0, plan=False)
+    # sim time starts once the controller has matched the commands' publisher: with the graph
+    # at an RTF of 4-6, a match a wall second late lost the whole first drive (seen in CI)
+    procs = _start_graph(tmp_path, p, PAPER_STATIC, 14.0, plan=False,
+                         ready=lambda: pub.get_subscription_count() > 0)
     node_processes += list(procs.values())
     assert _wait_for(lambda: p.sim_time_ns() >= 1 * NS, 240), procs["sim"].logs()
     _drive(p, pub, -0.3, 4 * NS)                 # -x in base_link (yaw 0): away from obstacles
@@ -98,7 +101,8 @@ def test_expired_timed_path_stops_holds_and_a_new_path_resumes(probe, node_proce
     from tests.safe_stop_check import clearance, stop_figures
 
     p = probe("safe_stop_path", attacker=False)
-    procs = _start_graph(tmp_path, p, PAPER_STATIC, 16.0, plan=False)
+    procs = _start_graph(tmp_path, p, PAPER_STATIC, 16.0, plan=False,
+                         ready=lambda: p.plan_pub.get_subscription_count() > 0)
     node_processes += list(procs.values())
     assert _wait_for(lambda: p.sim_time_ns() >= 1 * NS, 240), procs["sim"].logs()
     # a slow path (0.2 m/s), then one whose timing ran out before it arrived (a late planner):
