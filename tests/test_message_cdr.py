@@ -13,7 +13,7 @@ from geometry_msgs.msg import TransformStamped
 from ballbot_msgs_py import conversions as cv
 from ballbot_msgs_py.errors import MessageError
 from ballbot_msgs_py.message_cdr import (joint_state_cdr, measurement_cdr, odometry_cdr,
-                                         odometry_transform_of, state_msg_cdr, tf_cdr,
+                                         pose_transform, state_msg_cdr, tf_cdr,
                                          torque_cmd_cdr, wheel_joint_state_cdr)
 
 
@@ -33,7 +33,7 @@ def test_odometry_bytes_match_rclpy_serialization(seed, frames):
     stamp = int(rng.integers(0, 10**15))
     cov = None if seed % 2 else rng.normal(0.0, 1.0, 36)
     expected = serialize_message(cv.odometry_msg(stamp, x, *frames, pose_covariance=cov))
-    got = odometry_cdr(stamp, x, *frames, pose_covariance=cov)
+    got = odometry_cdr(stamp, cv.odometry_values(x), *frames, pose_covariance=cov)
     _same_bytes(expected, got)
     back = deserialize_message(got, Odometry)
     assert back == cv.odometry_msg(stamp, x, *frames, pose_covariance=cov)
@@ -52,7 +52,7 @@ def test_tf_bytes_match_the_message_of_the_same_transforms():
         tf.transform.rotation.z, tf.transform.rotation.w = np.sin(0.1 * k), np.cos(0.1 * k)
         wheels.append(tf)
     expected = serialize_message(TFMessage(transforms=[body, *wheels]))
-    got = tf_cdr(stamp, [odometry_transform_of(x, "odom", "base_link_ground_truth")]
+    got = tf_cdr(stamp, [pose_transform(cv.odometry_values(x), "odom", "base_link_ground_truth")]
                  + [(f"wheel_{k}_mount", f"wheel_{k}_link", (0.0, 0.0, 0.0),
                      (0.0, 0.0, np.sin(0.1 * k), np.cos(0.1 * k))) for k in range(1, 4)])
     _same_bytes(expected, got)
@@ -61,7 +61,10 @@ def test_tf_bytes_match_the_message_of_the_same_transforms():
 
 
 def test_odometry_bytes_refuse_what_the_message_refuses():
-    for encode in (odometry_cdr, cv.odometry_msg):
+    def from_state(stamp, x, **covariances):
+        return odometry_cdr(stamp, cv.odometry_values(x), **covariances)
+
+    for encode in (from_state, cv.odometry_msg):
         with pytest.raises(MessageError, match="x: expected 10"):
             encode(0, np.zeros(9))
         with pytest.raises(MessageError, match="pose_covariance"):

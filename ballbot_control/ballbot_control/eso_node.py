@@ -40,11 +40,10 @@ from ballbot_control.errors import InputError
 from ballbot_msgs_py import topics
 from ballbot_msgs_py.config import require
 from ballbot_msgs_py.conversions import (MessageError, diagnostic_array, diagnostic_status,
-                                         parse_measurement, parse_torque_cmd,
+                                         odometry_values, parse_measurement, parse_torque_cmd,
                                          pose_covariance_from_q)
 from ballbot_msgs_py.node_runtime import run_node
-from ballbot_msgs_py.message_cdr import (odometry_cdr, odometry_transform_of, state_msg_cdr,
-                                         tf_cdr)
+from ballbot_msgs_py.message_cdr import odometry_cdr, pose_transform, state_msg_cdr, tf_cdr
 from ballbot_msgs_py.stamps import NS_PER_S, stamp_to_ns
 from ballbot_msgs_py.qos import (DIAGNOSTICS, LATCHED, STREAM, STREAM_INPUT, TF, TF_STATIC,
                                  subscribe)
@@ -323,13 +322,17 @@ class EsoNode(Node):
         # RViz), and as CDR bytes (ballbot_msgs_py.message_cdr): rclpy's objects for the two
         # cost ~100 us in the lockstep chain (measured)
         odom = None
-        if self.odom_pub.get_subscription_count() > 0:
-            odom = odometry_cdr(stamp_ns, est.state,
-                                pose_covariance=pose_covariance_from_q(self._residual_var))
-            self.odom_pub.publish(odom)
-        if self.tf_pub.get_subscription_count() > 0:
-            self.tf_pub.publish(tf_cdr(stamp_ns, [
-                odometry_transform_of(est.state, topics.ODOM_FRAME, topics.BASE_FRAME)]))
+        want_odom = self.odom_pub.get_subscription_count() > 0
+        want_tf = self.tf_pub.get_subscription_count() > 0
+        if want_odom or want_tf:
+            pose = odometry_values(est.state)        # once for both
+            if want_odom:
+                odom = odometry_cdr(stamp_ns, pose,
+                                    pose_covariance=pose_covariance_from_q(self._residual_var))
+                self.odom_pub.publish(odom)
+            if want_tf:
+                self.tf_pub.publish(tf_cdr(stamp_ns, [
+                    pose_transform(pose, topics.ODOM_FRAME, topics.BASE_FRAME)]))
         self._last_published = (stamp_ns, msg, odom)
         self.counts["published"] += 1
 

@@ -156,7 +156,8 @@ def state_msg(stamp_ns: int, q: Any, q_dot: Any, effort: Any = None) -> JointSta
 def wheel_joint_state(stamp_ns: int, angle: Any, speed: Any, torque: Any) -> JointState:
     """``joint_states``: wheel_1..3 angle [rad], speed [rad/s], applied torque [N m], (3,) each."""
     return joint_state(stamp_ns, WHEEL_NAMES, position=checked_vector(angle, 3, "angle"),
-                       velocity=checked_vector(speed, 3, "speed"), effort=checked_vector(torque, 3, "torque"))
+                       velocity=checked_vector(speed, 3, "speed"),
+                       effort=checked_vector(torque, 3, "torque"))
 
 
 def parse_wheel_joint_state(msg: JointState) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:

@@ -10,7 +10,7 @@ estimate. Built as rclpy objects and converted on ``publish`` they cost 40 us (O
 the ESO and the controller want the two cores. These encoders write the bytes of
 ``rclpy.serialization.serialize_message`` of the messages :mod:`ballbot_msgs_py.conversions`
 builds, padding set to zero (see :mod:`ballbot_msgs_py.cdr`; tests/test_message_cdr.py), from the
-same numbers (:func:`~ballbot_msgs_py.conversions.odometry_values`).
+same numbers (:func:`~ballbot_msgs_py.conversions.odometry_values`, computed once per state).
 """
 
 from __future__ import annotations
@@ -21,8 +21,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from ballbot_msgs_py.cdr import ENCAPSULATION, POSE, STAMP, UINT32, encode_string, pad
-from ballbot_msgs_py.conversions import checked_vector, odometry_values
-from ballbot_msgs_py.errors import MessageError
+from ballbot_msgs_py.conversions import checked_vector
 from ballbot_msgs_py.stamps import split_ns
 from ballbot_msgs_py.topics import BASE_FRAME, COORDINATE_NAMES, ODOM_FRAME, WHEEL_NAMES
 
@@ -40,18 +39,16 @@ Transform = tuple[str, str, Sequence[float], Sequence[float]]
 def _covariance(values: Any, what: str) -> bytes:
     if values is None:
         return _ZERO_COVARIANCE
-    c = np.ascontiguousarray(values, dtype=np.float64).ravel()
-    if c.size != 36:
-        raise MessageError(f"{what}: expected 36 values, got {c.size}")
-    return c.astype("<f8").tobytes()
+    return checked_vector(values, 36, what).astype("<f8").tobytes()
 
 
-def odometry_cdr(stamp_ns: int, x: Any, frame_id: str = ODOM_FRAME,
+def odometry_cdr(stamp_ns: int, values: Sequence[float], frame_id: str = ODOM_FRAME,
                  child_frame_id: str = BASE_FRAME, pose_covariance: Any = None,
                  twist_covariance: Any = None) -> bytes:
-    """nav_msgs/Odometry as CDR bytes: :func:`~ballbot_msgs_py.conversions.odometry_msg`,
-    serialized (same arguments)."""
-    v = odometry_values(x)
+    """nav_msgs/Odometry as CDR bytes: :func:`~ballbot_msgs_py.conversions.odometry_msg` of a
+    state, serialized, from its :func:`~ballbot_msgs_py.conversions.odometry_values` (computed
+    once by a caller that also sends the state's TF: :func:`pose_transform`)."""
+    v = values
     out = bytearray(ENCAPSULATION)
     out += STAMP.pack(*split_ns(int(stamp_ns)))
     out += encode_string(frame_id)
@@ -65,11 +62,11 @@ def odometry_cdr(stamp_ns: int, x: Any, frame_id: str = ODOM_FRAME,
     return bytes(out)
 
 
-def odometry_transform_of(x: Any, frame_id: str, child_frame_id: str) -> Transform:
-    """The TF transform of state x (10,)'s odometry pose (what
+def pose_transform(values: Sequence[float], frame_id: str, child_frame_id: str) -> Transform:
+    """The TF transform of an odometry pose, from its
+    :func:`~ballbot_msgs_py.conversions.odometry_values` (what
     :func:`~ballbot_msgs_py.conversions.odometry_transform` takes from the message)."""
-    v = odometry_values(x)
-    return frame_id, child_frame_id, v[0:3], v[3:7]
+    return frame_id, child_frame_id, values[0:3], values[3:7]
 
 
 def tf_cdr(stamp_ns: int, transforms: Sequence[Transform]) -> bytes:

@@ -50,17 +50,12 @@ def _text(raw: bytes, cache: dict) -> str:
     return text
 
 
-class _Formats:
-    """The struct formats the reader needs."""
-
-    u32 = struct.Struct("<I").unpack_from
-    head = struct.Struct("<iII").unpack_from        # stamp, then frame_id's length
-    ids = struct.Struct("<3i").unpack_from          # id, type, action
-    pose = struct.Struct("<3d32x3d").unpack_from    # position, (orientation), scale
-    xy = struct.Struct("<2d8x").unpack_from         # a Point's x and y
-
-
-_F = _Formats()
+# the struct readers the walk needs
+_U32 = struct.Struct("<I").unpack_from
+_HEAD = struct.Struct("<iII").unpack_from       # stamp, then frame_id's length
+_IDS = struct.Struct("<3i").unpack_from         # id, type, action
+_POSE = struct.Struct("<3d32x3d").unpack_from   # position, (orientation), scale
+_XY = struct.Struct("<2d8x").unpack_from        # a Point's x and y
 
 
 def _pad(pos: int, size: int) -> int:
@@ -68,17 +63,17 @@ def _pad(pos: int, size: int) -> int:
     return pos + (-(pos - _HEADER) % size)
 
 
-def _string_end(f: _Formats, data: bytes, pos: int) -> tuple[int, int]:
+def _string_end(data: bytes, pos: int) -> tuple[int, int]:
     """(start, end) of the string at ``pos`` (aligned here), the NUL excluded."""
     pos = _pad(pos, 4)
-    (n,) = f.u32(data, pos)
+    (n,) = _U32(data, pos)
     return pos + 4, pos + 4 + n
 
 
-def _blob_end(f: _Formats, data: bytes, pos: int, item: int, alignment: int) -> int:
+def _blob_end(data: bytes, pos: int, item: int, alignment: int) -> int:
     """End of the sequence of ``item``-byte elements at ``pos`` (a length, then the items)."""
     pos = _pad(pos, 4)
-    (n,) = f.u32(data, pos)
+    (n,) = _U32(data, pos)
     pos += 4
     if n:
         pos = _pad(pos, alignment) + n * item
@@ -87,22 +82,22 @@ def _blob_end(f: _Formats, data: bytes, pos: int, item: int, alignment: int) -> 
     return pos
 
 
-def _marker(f: _Formats, data: bytes, pos: int, texts: dict) -> tuple[MarkerFields, int]:
+def _marker(data: bytes, pos: int, texts: dict) -> tuple[MarkerFields, int]:
     """The marker at ``pos`` and where the next one starts. Every field is walked (strings and
     sequences have variable lengths); only the ones the decoder checks are read."""
     pos = _pad(pos, 4)
-    sec, nanosec, n = f.head(data, pos)
+    sec, nanosec, n = _HEAD(data, pos)
     start, pos = pos + 12, pos + 12 + n
     frame_id = _text(data[start:pos - 1], texts)
-    start, pos = _string_end(f, data, pos)
+    start, pos = _string_end(data, pos)
     ns_raw = data[start:pos - 1]
     pos = _pad(pos, 4)
-    oid, mtype, action = f.ids(data, pos)
+    oid, mtype, action = _IDS(data, pos)
     pos = _pad(pos + 12, 8)
-    values = f.pose(data, pos)
+    values = _POSE(data, pos)
     pos += 80 + 16 + 8 + 1                          # pose, scale; color, lifetime, frame_locked
     pos = _pad(pos, 4)
-    (n,) = f.u32(data, pos)
+    (n,) = _U32(data, pos)
     pos += 4
     points = ()
     if n:
@@ -110,19 +105,19 @@ def _marker(f: _Formats, data: bytes, pos: int, texts: dict) -> tuple[MarkerFiel
         if pos + 24 * n > len(data):
             raise MessageError(f"obstacle message: {n} points do not fit in the bytes")
         if ns_raw == _VELOCITIES:
-            points = tuple(f.xy(data, pos + 24 * k) for k in range(n))
+            points = tuple(_XY(data, pos + 24 * k) for k in range(n))
         pos += 24 * n
-    pos = _blob_end(f, data, pos, 16, 4)            # colors
-    pos = _string_end(f, data, pos)[1]              # texture_resource
+    pos = _blob_end(data, pos, 16, 4)            # colors
+    pos = _string_end(data, pos)[1]              # texture_resource
     pos = _pad(pos, 4) + 8                          # texture: stamp, frame_id, format, data
-    pos = _string_end(f, data, pos)[1]
-    pos = _string_end(f, data, pos)[1]
-    pos = _blob_end(f, data, pos, 1, 1)
-    pos = _blob_end(f, data, pos, 8, 4)             # uv_coordinates
-    pos = _string_end(f, data, pos)[1]              # text
-    pos = _string_end(f, data, pos)[1]              # mesh_resource
-    pos = _string_end(f, data, pos)[1]              # mesh_file: filename, data
-    pos = _blob_end(f, data, pos, 1, 1) + 1         # mesh_use_embedded_materials
+    pos = _string_end(data, pos)[1]
+    pos = _string_end(data, pos)[1]
+    pos = _blob_end(data, pos, 1, 1)
+    pos = _blob_end(data, pos, 8, 4)             # uv_coordinates
+    pos = _string_end(data, pos)[1]              # text
+    pos = _string_end(data, pos)[1]              # mesh_resource
+    pos = _string_end(data, pos)[1]              # mesh_file: filename, data
+    pos = _blob_end(data, pos, 1, 1) + 1         # mesh_use_embedded_materials
     if pos > len(data):
         raise MessageError(f"obstacle message: the bytes end at {len(data)}, a marker at {pos}")
     return MarkerFields(_text(ns_raw, texts), oid, mtype, action,
@@ -145,10 +140,10 @@ def read_markers(data: bytes) -> list[MarkerFields]:
     texts: dict[bytes, str] = {}
     markers = []
     try:
-        (count,) = _F.u32(data, _HEADER)
+        (count,) = _U32(data, _HEADER)
         pos = _HEADER + 4
         for _ in range(count):
-            marker, pos = _marker(_F, data, pos, texts)
+            marker, pos = _marker(data, pos, texts)
             markers.append(marker)
     except struct.error:
         raise MessageError(f"obstacle message: the bytes end early ({len(data)} bytes, "

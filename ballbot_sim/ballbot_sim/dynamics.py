@@ -356,8 +356,7 @@ class BallbotModel:
 
     def wheel_speeds(self, x) -> np.ndarray:
         """Omniwheel speeds psi_dot [rad/s], (3,)."""
-        x = np.asarray(x, dtype=float)
-        return self.wheel_jacobian(x[:N_Q]) @ x[N_Q:]
+        return np.asarray(self._wheel_speeds(np.asarray(x, dtype=float))).ravel()
 
     def wheel_speed_function(self, count: int = 1) -> casadi.Function:
         """``psi_dot(X[10, count]) -> (3, count)``: the wheel speeds [rad/s] of ``count`` states

@@ -67,7 +67,7 @@ from ballbot_msgs_py.resources import config_file
 from ballbot_msgs_py.scenario import load_scenario
 # the messages as CDR bytes: rclpy's objects cost ~30 us more a message (message_cdr)
 from ballbot_msgs_py.message_cdr import (Transform, measurement_cdr, odometry_cdr,
-                                         odometry_transform_of, state_msg_cdr, tf_cdr,
+                                         pose_transform, state_msg_cdr, tf_cdr,
                                          wheel_joint_state_cdr)
 from ballbot_sim.errors import EXIT_SIM_ERROR, SimError
 from ballbot_sim.dynamics import BallbotModel
@@ -203,12 +203,16 @@ class SimNode(Node):
                 # only when someone listens (a recorder, RViz): it is on the lockstep path
                 # as CDR bytes (ballbot_msgs_py.message_cdr): with a recorder they go out at every
                 # ground-truth instant, and rclpy's objects cost 100 us for the two
-                if self._gt_odom_pubs[i].get_subscription_count() > 0:
-                    self._gt_odom_pubs[i].publish(odometry_cdr(t_ns, x))
-                if self._gt_tf_pubs[i].get_subscription_count() > 0:
-                    self._gt_tf_pubs[i].publish(tf_cdr(t_ns, [
-                        odometry_transform_of(x, topics.ODOM_FRAME, topics.GROUND_TRUTH_FRAME),
-                        *self._wheel_transforms(i)]))
+                want_odom = self._gt_odom_pubs[i].get_subscription_count() > 0
+                want_tf = self._gt_tf_pubs[i].get_subscription_count() > 0
+                if want_odom or want_tf:
+                    pose = cv.odometry_values(x)     # once for both
+                    if want_odom:
+                        self._gt_odom_pubs[i].publish(odometry_cdr(t_ns, pose))
+                    if want_tf:
+                        self._gt_tf_pubs[i].publish(tf_cdr(t_ns, [
+                            pose_transform(pose, topics.ODOM_FRAME, topics.GROUND_TRUTH_FRAME),
+                            *self._wheel_transforms(i)]))
         if t_ns > 0 and self.core.is_diagnostics_instant(t_ns):
             self._publish_diagnostics("running")
         self._gate.sent(time.monotonic_ns())
