@@ -230,7 +230,7 @@ def test_lockstep_estimate_tracks_ground_truth(probe, node_processes, tmp_path, 
     eso = NodeProcess("ballbot_control.eso_node", [], tmp_path, name="eso_node")
     node_processes.append(eso)
     sim = NodeProcess("ballbot_sim.sim_node", [   # both at the configured (default) rate
-        "--ros-args", "-p", f"duration:={SIM_DURATION}",
+        "--ros-args", "-p", f"duration:={SIM_DURATION}", "-p", "min_ground_truth_subscribers:=1",
         "-p", "initial_state:=[0.0, 0.0, 0.03, -0.02, 0.0]"],
         tmp_path, name="sim_node")
     node_processes.append(sim)

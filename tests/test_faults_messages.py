@@ -47,6 +47,10 @@ DURATION = 8.0
 INJECT_FROM, INJECT_TO = 1.5, 7.0           # s of sim time (the graph runs at RTF ~2: a long window)
 SCENARIO = CONFIG / "scenarios" / "paper_static.yaml"
 ROS = ["--ros-args"]   # every node loads its installed defaults (config/*.yaml) itself
+# the sim starts once the probe's ground-truth subscription has matched: the probe's truth is
+# the test's evidence, and at a lockstep RTF of 4-6 a match 1.6 wall s late missed the whole
+# 8 s run (a fresh-clone CI: no truth sample at all)
+PROBE_MATCHED = ["-p", "min_ground_truth_subscribers:=1"]
 
 
 def _js(stamp_ns: int, names, position=(), velocity=(), effort=()) -> JointState:
@@ -240,7 +244,7 @@ def test_plant_and_observer_drop_bad_messages_and_stay_upright(probe, node_proce
     eso = NodeProcess("ballbot_control.eso_node", ROS, tmp_path)
     obst = NodeProcess("ballbot_obstacles.obstacles_node",
                        ROS + ["-p", f"scenario_file:={SCENARIO}"], tmp_path)
-    sim = NodeProcess("ballbot_sim.sim_node", ROS + [
+    sim = NodeProcess("ballbot_sim.sim_node", ROS + PROBE_MATCHED + [
         "-p", f"duration:={DURATION}", "-p", "disturbance:=none",
         "-p", "initial_state:=[0.0, 0.0, 0.02, -0.02, 0.0]"], tmp_path)
     node_processes += [eso, obst, sim]
@@ -377,7 +381,8 @@ def test_controller_drops_bad_estimates_obstacles_and_paths(probe, node_processe
     # the controller's plan subscription is volatile (default QoS): publish once it matched
     assert wait_until(lambda: p.plan_pub.get_subscription_count() > 0, 60), nmpc.logs()[-2000:]
     p.plan_pub.publish(cv.path_msg([int(round(t * NS)) for t in times], pts))
-    sim = NodeProcess("ballbot_sim.sim_node", ROS + ["-p", f"duration:={DURATION}"], tmp_path)
+    sim = NodeProcess("ballbot_sim.sim_node", ROS + PROBE_MATCHED + ["-p", f"duration:={DURATION}"],
+                      tmp_path)
     node_processes.append(sim)
     counts = inject_during(p, [(p.est_pub.publish, bad_estimates),
                                (p.obst_pub.publish, bad_obstacles)], INJECT_FROM, INJECT_TO,

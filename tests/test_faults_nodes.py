@@ -31,7 +31,8 @@ import pytest
 
 from tests.eso_closed_loop import SWEPT_ROBOT
 from tests.ros_harness import CONFIG, REPO, NodeProcess, assert_no_leftovers, pids_of
-from tests.test_faults_messages import NS, Probe, check_truth, probe  # noqa: F401 (fixture)
+from tests.test_faults_messages import (NS, PROBE_MATCHED, Probe, check_truth,  # noqa: F401
+                                        probe)  # (fixture)
 
 pytestmark = [pytest.mark.faults, pytest.mark.ros, pytest.mark.slow]
 ORCH = [sys.executable, str(REPO / "orchestrate.py")]
@@ -144,7 +145,7 @@ def _start_graph(tmp_path, probe_node: Probe, scenario: Path, duration: float, m
     if ready is not None:
         assert _wait_for(ready, 60), "the graph's inputs were not matched within 60 s"
         time.sleep(0.5)     # the matched subscription's side of discovery as well
-    procs["sim"] = NodeProcess("ballbot_sim.sim_node", ROS + [
+    procs["sim"] = NodeProcess("ballbot_sim.sim_node", ROS + PROBE_MATCHED + [
         "-p", f"duration:={duration}", "-p", f"mode:={mode}", "-p", f"initial_state:={init}",
         *sim_args], tmp_path)
     return procs
