@@ -39,7 +39,7 @@ from ballbot_msgs_py.orchestrator.run_setup import (DISCOVERY_RANGES, RunOptions
 from ballbot_msgs_py.orchestrator.run_table import format_table
 from ballbot_msgs_py.orchestrator.startup import (StartupDeadline, missing_for_first_truth,
                                                   wait_ready, wait_recorder)
-from ballbot_msgs_py.orchestrator.supervisor import Supervisor, death_message
+from ballbot_msgs_py.orchestrator.supervisor import Supervisor, death_message, describe_exit
 
 __all__ = ["RunOptions", "run", "raise_chain", "chain_priority", "chain_policies",
            "CONTROL_CHAIN", "EXIT_OK", "EXIT_NODE_FAILED", "EXIT_USAGE", "EXIT_INTERRUPTED"]
@@ -243,6 +243,9 @@ def _run(scenario, scenario_path, duration, options, env, out_dir, log_dir, stop
         executor.shutdown()
         monitor.destroy_node()
         rclpy.try_shutdown()
+    salvaged = salvage_bag(options.bag, recorder.poll()) if recorder is not None else None
+    if salvaged:
+        _print(f"orchestrate.py run: warning: {salvaged}", file=sys.stderr)
     summary = build_summary(scenario, truth, est, diags, wall, sim_span_s=sim_span)
     summary["total_wall_time_s"] = time.monotonic() - wall0
     summary["status"] = "failed" if failure else ("interrupted" if interrupted else "completed")
@@ -254,6 +257,8 @@ def _run(scenario, scenario_path, duration, options, env, out_dir, log_dir, stop
     summary["disturbance_compensation"] = not options.no_disturbance_compensation
     if failure:
         summary["failure"] = failure
+    if salvaged:
+        summary["bag_reindexed"] = salvaged
     if out_dir is not None:
         out_dir.mkdir(parents=True, exist_ok=True)
         (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
@@ -266,9 +271,32 @@ def _run(scenario, scenario_path, duration, options, env, out_dir, log_dir, stop
         return EXIT_NODE_FAILED
     if interrupted:
         _print(f"orchestrate.py run: interrupted ({signal.Signals(stop.signum).name}); nodes "
-               "stopped" + (", bag finalized" if options.bag else ""), file=sys.stderr)
+               "stopped" + ((", bag reindexed" if salvaged else ", bag finalized") if options.bag
+                            else ""), file=sys.stderr)
         return EXIT_INTERRUPTED
     return EXIT_OK
+
+
+def salvage_bag(bag_dir: str, recorder_exit: int | None) -> str | None:
+    """Make the bag whole when its recorder did not finish it; say so in one line, else None.
+
+    A recorder that does not exit within its grace is SIGKILLed, and leaves its last chunk cut
+    off and no summary or ``metadata.yaml``. It can miss that grace without any fault of its
+    own: rclpy's take holds the GIL, so a DDS call that blocks (as one did for over 4 s after a
+    node was SIGKILLed) keeps Python from running the SIGINT handler. What it had flushed is
+    rebuilt from the disk, as ``ballbot bag reindex`` would, so the run's bag opens.
+    """
+    from ballbot_msgs_py.bag.reindex import reindex
+    if recorder_exit == 0 and (Path(bag_dir) / "metadata.yaml").is_file():
+        return None
+    how = describe_exit(recorder_exit)
+    try:
+        result = reindex(bag_dir)
+    except (BallbotError, OSError) as exc:
+        return f"the recorder did not finish the bag ({how}), and it cannot be reindexed: {exc}"
+    return (f"the recorder did not finish the bag ({how}); reindexed from disk: "
+            f"{result.messages} message(s) kept" +
+            (f", {len(result.dropped)} cut-off record(s) dropped" if result.dropped else ""))
 
 
 def raise_chain(children, priority: int) -> None:
