@@ -66,7 +66,10 @@ def test_info_and_play_say_when_a_bag_needs_reindexing(tmp_path):
 
 
 @pytest.mark.ros
-def test_sigkilled_recorder_then_reindex_gives_a_bag_every_reader_reads(tmp_path):
+def test_sigkilled_recorder_leaves_a_bag_the_run_reindexes_for_every_reader(tmp_path):
+    """The run names the dead recorder and rebuilds its bag from the disk itself (what
+    ``bag reindex`` does), so every reader opens it without a manual step."""
+    import re
     bag = tmp_path / "bag"
     proc, marker = start_run(["config/scenarios/paper_static.yaml", "--bag", str(bag), "--out",
                               str(tmp_path / "out"), "--duration", "20", "--quiet"])
@@ -83,17 +86,18 @@ def test_sigkilled_recorder_then_reindex_gives_a_bag_every_reader_reads(tmp_path
     finally:
         kill_marked(marker, proc)
     assert proc.returncode == 1 and "node recorder died (killed by SIGKILL" in err, err
-    assert not (bag / "metadata.yaml").exists()
+    kept = re.search(r"the recorder did not finish the bag \(killed by SIGKILL \(exit code -9\)\); "
+                     r"reindexed from disk: (\d+) message\(s\) kept", err)
+    assert kept, err
+    assert (bag / "metadata.yaml").is_file()
     info = BagReader(bag).info
-    assert info.needs_reindex and info.message_count > 0
-    res = _cli("bag", "reindex", str(bag))
-    assert res.returncode == 0, res.stderr
+    assert not info.needs_reindex and not info.problems
     counts = check_bag_independently(bag)
-    assert sum(counts.values()) == info.message_count
+    assert sum(counts.values()) == info.message_count == int(kept.group(1))
     assert counts["/ballbot/ground_truth/state"] > 50, counts
     last = max(m.log_time for m in BagReader(bag).messages(["/clock"]))
     lost = (killed_at - last) / 1e9
     # the recorder's clock is the wall clock; only the last unflushed chunk (<= 0.5 s) is lost
     assert lost < 3.0, lost
-    print(f"\nrecorder SIGKILLed: {sum(counts.values())} messages kept after reindex, the last "
-          f"{lost:.2f} s before the kill lost")
+    print(f"\nrecorder SIGKILLed: {sum(counts.values())} messages kept by the run's reindex, the "
+          f"last {lost:.2f} s before the kill lost")
