@@ -194,57 +194,6 @@ def test_killed_node_is_named_and_everything_stops(tmp_path, victim):
 
 
 @pytest.mark.ros
-def test_a_recorder_that_never_answers_leaves_a_bag_that_opens(tmp_path):
-    """A recorder frozen mid-run (SIGSTOP: no signal handler runs, as in a recorder blocked
-    inside a DDS call) is SIGKILLed at the end of its grace, and the orchestrator rebuilds the
-    bag from what it had flushed: the file gets its summary back, metadata.yaml counts what the
-    mcap reader reads, and nothing in it was logged after the freeze."""
-    import yaml
-    from mcap.reader import make_reader
-
-    from tests.ros_harness import assert_no_leftovers
-
-    bag = tmp_path / "bag"
-    scenario = str(REPO / "config" / "scenarios" / "paper_static.yaml")
-    proc = subprocess.Popen(ORCH + ["run", scenario, "--bag", str(bag), "--out", str(tmp_path),
-                                    "--quiet"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)
-    try:
-        log = tmp_path / "logs" / "sim_node.log"
-        assert _wait_for(lambda: log.exists() and "starting at t = 0" in log.read_text(), 120), \
-            "the simulator never started"
-        time.sleep(2.0)                # several flushed chunks (flush interval 0.5 s)
-        pids = pids_of("ballbot_msgs_py.orchestrator.main")
-        assert len(pids) == 1
-        os.kill(pids[0], signal.SIGSTOP)
-        frozen_ns = time.time_ns()
-        time.sleep(0.5)
-        proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=30)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
-    assert proc.returncode == 130, err
-    assert "the recorder did not finish the bag (killed by SIGKILL" in err, err
-    assert "reindexed from disk" in err and "bag reindexed" in err, err
-    time.sleep(0.3)
-    assert_no_leftovers()
-    files = sorted(bag.glob("*.mcap"))
-    assert len(files) == 1
-    with open(files[0], "rb") as f:
-        reader = make_reader(f)
-        summary = reader.get_summary()
-        assert summary is not None and summary.statistics is not None
-        log_times = [m.log_time for _, _, m in reader.iter_messages()]
-    assert len(log_times) > 100
-    assert max(log_times) <= frozen_ns
-    meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
-    assert meta["message_count"] == len(log_times) == summary.statistics.message_count
-
-
-@pytest.mark.ros
 def test_realtime_run_puts_the_chain_under_sched_fifo_once_it_runs(tmp_path):
     """Read from the kernel while the run is under way: the sim, ESO, obstacle node and NMPC
     at 50, 49, 48 and 47 (or, where FIFO is not permitted, the normal policy and a warning),

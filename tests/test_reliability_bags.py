@@ -1,5 +1,6 @@
-"""Bags survive any kill: a recorder SIGKILLed mid-run leaves every complete chunk, and
-``bag reindex`` makes the bag whole for every reader; ``info`` and ``play`` say when it is needed.
+"""Bags survive any kill: a recorder SIGKILLed mid-run, or frozen past its grace, leaves every
+complete chunk, which the run (or ``bag reindex``) makes whole for every reader; ``info`` and
+``play`` say when a reindex is needed.
 """
 
 from __future__ import annotations
@@ -101,3 +102,48 @@ def test_sigkilled_recorder_leaves_a_bag_the_run_reindexes_for_every_reader(tmp_
     assert lost < 3.0, lost
     print(f"\nrecorder SIGKILLed: {sum(counts.values())} messages kept by the run's reindex, the "
           f"last {lost:.2f} s before the kill lost")
+
+
+@pytest.mark.ros
+def test_a_recorder_that_never_answers_leaves_a_bag_that_opens(tmp_path):
+    """A recorder frozen mid-run (SIGSTOP: no signal handler runs, as in a recorder blocked
+    inside a DDS call) is SIGKILLed at the end of its grace, and the run rebuilds the bag from
+    what it had flushed: the file gets its summary back, metadata.yaml counts what the mcap
+    reader reads, and nothing in it was logged after the freeze."""
+    import yaml
+    from mcap.reader import make_reader
+
+    from tests.ros_harness import assert_no_leftovers
+
+    bag = tmp_path / "bag"
+    proc, marker = start_run(["config/scenarios/paper_static.yaml", "--bag", str(bag), "--out",
+                              str(tmp_path / "out"), "--quiet"])
+    try:
+        wait_sim_started(proc, tmp_path / "out" / "logs" / "sim_node.log")
+        time.sleep(2.0)                # several flushed chunks (flush interval 0.5 s)
+        recorder = [pid for pid, cmd in marked_processes(marker).items()
+                    if " record -o " in cmd]
+        assert len(recorder) == 1, marked_processes(marker)
+        os.kill(recorder[0], signal.SIGSTOP)
+        frozen_ns = time.time_ns()
+        time.sleep(0.5)
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        kill_marked(marker, proc)
+    assert proc.returncode == 130, err
+    assert "the recorder did not finish the bag (killed by SIGKILL" in err, err
+    assert "reindexed from disk" in err and "bag reindexed" in err, err
+    time.sleep(0.3)
+    assert_no_leftovers()
+    files = sorted(bag.glob("*.mcap"))
+    assert len(files) == 1
+    with open(files[0], "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics is not None
+        log_times = [m.log_time for _, _, m in reader.iter_messages()]
+    assert len(log_times) > 100
+    assert max(log_times) <= frozen_ns
+    meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert meta["message_count"] == len(log_times) == summary.statistics.message_count
