@@ -48,16 +48,15 @@ def odometry_cdr(stamp_ns: int, values: Sequence[float], frame_id: str = ODOM_FR
     """nav_msgs/Odometry as CDR bytes: :func:`~ballbot_msgs_py.conversions.odometry_msg` of a
     state, serialized, from its :func:`~ballbot_msgs_py.conversions.odometry_values` (computed
     once by a caller that also sends the state's TF: :func:`pose_transform`)."""
-    v = values
     out = bytearray(ENCAPSULATION)
     out += STAMP.pack(*split_ns(int(stamp_ns)))
     out += encode_string(frame_id)
     pad(out, 4)
     out += encode_string(child_frame_id)
     pad(out, 8)
-    out += POSE.pack(*v[0:7])
+    out += POSE.pack(*values[0:7])
     out += _covariance(pose_covariance, "pose_covariance")
-    out += _TWIST.pack(*v[7:13])
+    out += _TWIST.pack(*values[7:13])
     out += _covariance(twist_covariance, "twist_covariance")
     return bytes(out)
 
