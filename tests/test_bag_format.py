@@ -478,3 +478,23 @@ def _through_the_middleware(msg) -> bytes:
     finally:
         node.destroy_node()
         rclpy.try_shutdown(context=context)
+
+
+def test_take_until_quiet_waits_for_quiet_and_is_bounded():
+    from ballbot_msgs_py.bag.recorder import take_until_quiet
+
+    now = [0.0]
+
+    def sleep(seconds):
+        now[0] += seconds
+
+    arrivals = iter([3, 0, 0, 2, 0] + [0] * 100)   # a late pair after 10 ms of quiet
+    total = take_until_quiet(lambda: next(arrivals), quiet=0.05, limit=0.5,
+                             clock=lambda: now[0], sleep=sleep, poll=0.005)
+    assert total == 5
+    assert 0.015 + 0.05 - 1e-9 <= now[0] <= 0.015 + 0.05 + 0.005 + 1e-9  # quiet after the last
+
+    now[0] = 0.0                                     # a stream that never goes quiet
+    assert take_until_quiet(lambda: 1, quiet=0.05, limit=0.5, clock=lambda: now[0],
+                            sleep=sleep, poll=0.005) == 101
+    assert now[0] == pytest.approx(0.5)

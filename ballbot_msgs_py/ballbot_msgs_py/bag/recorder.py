@@ -16,6 +16,8 @@ subscription (``take_message`` until empty), so one executor wake-up handles a b
 seconds it takes whatever each subscription holds (:meth:`BagRecorder.drain_all`), which costs
 a few percent of a core where an executor's wake-up per message cost half of one (about 1,000
 messages/s from a run; the receive time comes from the middleware, so it is not coarsened).
+On a stop it keeps taking until the topics have been quiet for ``SETTLE_QUIET_S`` (at most
+``SETTLE_LIMIT_S``), so what was published just before the stop is not left in the middleware.
 rclpy's
 EventsExecutor (rclpy 7.1.6) fails with ``SystemError`` on callbacks that take the message info,
 which ``publishTime`` needs, so the default executor is the single-threaded one;
@@ -44,6 +46,11 @@ from ballbot_msgs_py.node_runtime import install_stop_handlers, restore_handlers
 
 #: Wall seconds an orphaned recorder gets to finalize its bag before it is SIGKILLed.
 RECORDER_STOP_GRACE_S = 1.5
+#: After a stop the recorder keeps taking until nothing has arrived for SETTLE_QUIET_S, at most
+#: SETTLE_LIMIT_S: what was published just before the stop can still be in the middleware
+#: (a niced recorder under load lags its publishers), and it belongs in the bag.
+SETTLE_QUIET_S = 0.05
+SETTLE_LIMIT_S = 0.5
 
 
 def _stderr(line: str) -> None:
@@ -284,6 +291,30 @@ class BagRecorder:
         return meta
 
 
+def take_until_quiet(take: Callable[[], int], *, quiet: float = SETTLE_QUIET_S,
+                     limit: float = SETTLE_LIMIT_S, clock: Callable[[], float] = time.monotonic,
+                     sleep: Callable[[float], None] = time.sleep, poll: float = 0.005) -> int:
+    """Call ``take`` (returns how many messages it wrote) until it has written nothing for
+    ``quiet`` wall seconds, at most ``limit`` seconds in all; return the total written."""
+    start = last_arrival = clock()
+    total = 0
+    while True:
+        taken = take()
+        now = clock()
+        if taken:
+            total += taken
+            last_arrival = now
+        if now - last_arrival >= quiet or now - start >= limit:
+            return total
+        sleep(poll)
+
+
+def _spin_and_count(executor, recorder: BagRecorder) -> int:
+    before = sum(recorder.counts().values())
+    executor.spin_once(timeout_sec=0.0)
+    return sum(recorder.counts().values()) - before
+
+
 def _take_queued(topic: _Topic) -> list:
     """Every (bytes, message info) already queued on ``topic``'s subscription."""
     sub = topic.subscription
@@ -361,8 +392,12 @@ def run_recorder(options: RecorderOptions, stop: threading.Event | None = None, 
     except KeyboardInterrupt:
         pass
     finally:
-        if recorder is not None and polled:
-            recorder.drain_all()  # what arrived since the last drain belongs in the bag too
+        if recorder is not None and recorder.error is None:
+            try:
+                take_until_quiet(recorder.drain_all if polled
+                                 else lambda: _spin_and_count(executor, recorder))
+            except Exception:  # noqa: BLE001 - e.g. the context already shut down: close anyway
+                pass
         meta = recorder.close() if recorder is not None else None
         if executor is not None:
             executor.shutdown(timeout_sec=1.0)
