@@ -50,6 +50,8 @@ def _run(tmp_path, name: str, *flags: str):
     assert res.returncode == 0, res.stdout + res.stderr
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == "completed" and summary["mode"] == "lockstep"
+    # a recorder that had to be killed leaves its last chunk out: the truth would end early
+    assert "bag_reindexed" not in summary, res.stderr
     truth = read_run(out / "bag").truth[""]
     scenario = load_scenario(SCENARIOS / f"{name}.yaml")
     t = truth.stamps * 1e-9
