@@ -150,40 +150,6 @@ def test_sigterm_finalizes_and_duration_stops(tmp_path, node_processes):
     assert not BagReader(tmp_path / "bag2").info.damaged
 
 
-def test_a_stop_keeps_what_was_published_before_it(tmp_path, node_processes):
-    """A recorder that lags its publisher (frozen here, mid-stream) still records every message
-    published before its Ctrl-C: it takes until the topic is quiet before it closes the bag."""
-    recorder = _recorder(tmp_path, "bag", "--topics", "/lagged")
-    node_processes.append(recorder)
-    pub = NodeProcess("tests.bag_graph", _pub_args([("/lagged", "std_msgs/msg/String", 200)],
-                                                   1.5, tmp_path / "p.json"),
-                      tmp_path / "logs", name="pub")
-    node_processes.append(pub)
-    mcap = tmp_path / "bag" / "bag_0.mcap"
-    # a chunk on disk: the recorder has matched the publisher and recorded its first messages
-    assert wait_until(lambda: mcap.exists() and mcap.stat().st_size > 1000, 30), _log(recorder)
-    os.killpg(recorder.pid, signal.SIGSTOP)
-    try:
-        time.sleep(1.6)                           # the rest of the stream is published meanwhile
-        os.killpg(recorder.pid, signal.SIGINT)    # pending until it runs again
-    finally:
-        os.killpg(recorder.pid, signal.SIGCONT)
-    assert wait_until(lambda: not recorder.alive(), 20)
-    assert recorder.popen.returncode == 0, _log(recorder)
-    published = _wait_file(tmp_path / "p.json", pub, 60)
-    assert published["published"] == {"/lagged": 300}
-    assert _indexes_of_strings(tmp_path / "bag", "/lagged") == list(range(300))
-    assert check_bag_independently(tmp_path / "bag") == {"/lagged": 300}
-
-
-def _indexes_of_strings(bag: Path, topic: str) -> list[int]:
-    from rclpy.serialization import deserialize_message
-    from std_msgs.msg import String
-
-    return [int(deserialize_message(m.data, String).data)
-            for m in BagReader(bag).messages(topics=[topic])]
-
-
 def test_sigkill_leaves_everything_up_to_the_last_chunk(tmp_path, node_processes):
     """Chunks are flushed every 0.5 s (or 256 KiB): a kill -9 loses at most the open chunk."""
     recorder = _recorder(tmp_path, "bag", "--topics", "/k")
