@@ -1,5 +1,7 @@
-"""Closed-loop figures over ROS: lockstep real-time factor of paper_moving, and in --realtime the
-deadline misses and the command latency (measurement stamp -> command receipt, wall clock).
+"""Closed-loop figures over ROS: lockstep real-time factor of paper_moving (three runs without a
+bag, three with one, each after the machine-speed probe of tests/machine_speed.py), and in
+--realtime the deadline misses and the command latency (measurement stamp -> command receipt,
+wall clock).
 
 The latency is measured by an independent subscriber in this process: for every control instant
 t_k it notes the wall time at which the measurement stamped t_k and the command stamped t_k
@@ -20,9 +22,12 @@ from pathlib import Path
 
 import numpy as np
 
+from tests.machine_speed import speed_probe
 from tests.ros_harness import REPO
 
 SCENARIO = REPO / "config" / "scenarios" / "paper_moving.yaml"
+#: lockstep runs of each kind (without and with a bag), alternating: the machine's speed drifts
+LOCKSTEP_RUNS = 3
 
 
 def _orchestrate(args: list[str], out: Path) -> dict:
@@ -96,9 +101,18 @@ def _realtime_leg(args: list[str], out: Path) -> tuple[dict, np.ndarray]:
 def run(quick: bool = False) -> dict:
     out = Path(tempfile.mkdtemp(prefix="bench_closed_loop_"))
     duration = ["--duration", "5"] if quick else []
-    lockstep = _orchestrate(duration, out / "lockstep")
+    repeats = 1 if quick else LOCKSTEP_RUNS
+    lockstep_runs, bag_runs = [], []
+    for i in range(repeats):
+        for bag, runs in ((False, lockstep_runs), (True, bag_runs)):
+            probe = speed_probe()
+            leg = out / f"lockstep_{'bag_' if bag else ''}{i}"
+            summary = _orchestrate([*duration, *(["--bag", str(leg / "bag")] if bag else [])], leg)
+            runs.append((summary, probe))
+    lockstep = lockstep_runs[0][0]
     params = out / "no_preparation.yaml"
     params.write_text(NO_PREPARATION)
+    realtime_probe = speed_probe()
     realtime, lat = _realtime_leg(duration, out / "realtime")
     unprepared, lat_off = _realtime_leg([*duration, "--params", str(params)],
                                         out / "realtime_unprepared")
@@ -106,14 +120,27 @@ def run(quick: bool = False) -> dict:
     def rnd(value, digits):
         return None if value is None else round(value, digits)
 
+    def rtfs(runs) -> list:
+        return [rnd(summary.get("real_time_factor"), 2) for summary, _ in runs]
+
+    def median_rtf(runs):
+        values = [v for v in rtfs(runs) if v is not None]
+        return round(float(np.median(values)), 2) if values else None
+
     figures = {
-        "lockstep_status": lockstep.get("status"),
-        "lockstep_real_time_factor": rnd(lockstep.get("real_time_factor"), 2),
+        "lockstep_status": [summary.get("status") for summary, _ in lockstep_runs + bag_runs],
+        "lockstep_real_time_factor": median_rtf(lockstep_runs),
+        "lockstep_real_time_factors": rtfs(lockstep_runs),
+        "lockstep_bag_real_time_factor": median_rtf(bag_runs),
+        "lockstep_bag_real_time_factors": rtfs(bag_runs),
+        "lockstep_speed_probe_ms": [probe for _, probe in lockstep_runs],
+        "lockstep_bag_speed_probe_ms": [probe for _, probe in bag_runs],
         "lockstep_sim_s": rnd(lockstep.get("sim_time_s"), 2),
         "lockstep_wall_s": rnd(lockstep.get("wall_time_s"), 2),
         "lockstep_collision": lockstep.get("collision"),
         "lockstep_final_error_m": rnd(lockstep.get("final_error_m"), 4),
         "realtime_status": realtime.get("status"),
+        "realtime_speed_probe_ms": realtime_probe,
         "realtime_sim_s": rnd(realtime.get("sim_time_s"), 2),
         "realtime_deadline_misses": realtime.get("deadline_misses"),
         "realtime_solver_fallbacks": realtime.get("solver_fallbacks"),
