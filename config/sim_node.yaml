@@ -22,5 +22,6 @@ sim_node:
     min_measurement_subscribers: 1  # wait for this many matched subscribers of each plant's measurement (orchestrator: the ESO + the recorder: a recorder alone let a real-time run start before its ESO had matched, which then saw nothing for 0.39 s)
     min_clock_subscribers: 0  # wait for this many matched /clock subscriptions (orchestrator: the obstacle node's two and each controller's time source), so t = 0 reaches every sim-time node
     start_timeout: 0.0        # give up if no peers after this long [wall s]; 0 = wait forever
+    first_command_timeout: 0.0  # realtime: hold t = 0 until every controller has answered it, failing after this long [wall s] (orchestrator: 10); 0 = start the clock at once
     compile: true             # compile the RK4 integrator to C (cached in ~/.cache/ballbot)
     scenario_file: ""         # a scenario's initial state(s), namespaces and disturbance; "" = none

@@ -76,11 +76,13 @@ class NodeProcess:
         return self.popen.poll() is None
 
     def stderr_text(self) -> str:
-        self._err.flush()
+        if not self._err.closed:     # readable after stop() too
+            self._err.flush()
         return self.stderr_path.read_text(errors="replace")
 
     def stdout_text(self) -> str:
-        self._out.flush()
+        if not self._out.closed:
+            self._out.flush()
         return self.stdout_path.read_text(errors="replace")
 
     def logs(self) -> str:

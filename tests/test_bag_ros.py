@@ -36,12 +36,6 @@ GRAPH = [
 ]
 
 
-def _log(proc: NodeProcess) -> str:
-    """stdout + stderr of a process, also after NodeProcess.stop closed its files."""
-    return (proc.stdout_path.read_text(errors="replace")
-            + proc.stderr_path.read_text(errors="replace"))
-
-
 def _pub_args(streams, seconds: float, out: Path) -> list[str]:
     args = ["pub", "--out", str(out)]
     for name, type_name, rate in streams:
@@ -55,8 +49,8 @@ def _recorder(tmp_path: Path, name: str, *args: str) -> NodeProcess:
 
 
 def _wait_file(path: Path, proc: NodeProcess, timeout: float) -> dict:
-    assert wait_until(lambda: path.exists() or not proc.alive(), timeout), _log(proc)
-    assert path.exists(), _log(proc)
+    assert wait_until(lambda: path.exists() or not proc.alive(), timeout), proc.logs()
+    assert path.exists(), proc.logs()
     time.sleep(0.1)
     return json.loads(path.read_text())
 
@@ -87,8 +81,8 @@ def test_record_the_demo_graph_without_drops(tmp_path, node_processes):
     node_processes.append(pub)
     sent = _wait_file(tmp_path / "pub.json", pub, 90)["published"]
     time.sleep(0.5)
-    assert recorder.stop(timeout=20) == 0, _log(recorder)
-    assert "Traceback" not in _log(recorder)
+    assert recorder.stop(timeout=20) == 0, recorder.logs()
+    assert "Traceback" not in recorder.logs()
 
     # tests.bag_graph publishes bytes made by serialize_message (serialized once, for the
     # rate), so rmw's 8 extra bytes after an empty float64[] travel with its JointStates
@@ -121,7 +115,7 @@ def test_topics_appearing_later_are_discovered(tmp_path, node_processes):
         node_processes.append(pubs[-1])
         time.sleep(1.0)
     sent = [_wait_file(tmp_path / f"{k}.json", p, 60)["published"] for k, p in enumerate(pubs)]
-    assert recorder.stop(timeout=20) == 0, _log(recorder)
+    assert recorder.stop(timeout=20) == 0, recorder.logs()
     counts = check_bag_independently(tmp_path / "bag", strict=False)  # serialize_message bytes
     assert counts == {"/late/a": sent[0]["/late/a"], "/late/b": sent[1]["/late/b"]} == \
         {"/late/a": 400, "/late/b": 400}
@@ -136,7 +130,7 @@ def test_sigterm_finalizes_and_duration_stops(tmp_path, node_processes):
     node_processes.append(pub)
     _wait_file(tmp_path / "p.json", pub, 60)
     assert wait_until(lambda: not recorder.alive(), 30), "--duration did not stop the recorder"
-    assert recorder.popen.returncode == 0, _log(recorder)
+    assert recorder.popen.returncode == 0, recorder.logs()
     assert check_bag_independently(tmp_path / "bag") == {"/t": 100}
 
     recorder = _recorder(tmp_path, "bag2", "--all")
@@ -145,7 +139,7 @@ def test_sigterm_finalizes_and_duration_stops(tmp_path, node_processes):
     time.sleep(1.0)
     os.killpg(recorder.pid, signal.SIGTERM)
     assert wait_until(lambda: not recorder.alive(), 20)
-    assert recorder.popen.returncode == 0, _log(recorder)
+    assert recorder.popen.returncode == 0, recorder.logs()
     assert (tmp_path / "bag2" / "metadata.yaml").exists()
     assert not BagReader(tmp_path / "bag2").info.damaged
 
@@ -158,7 +152,7 @@ def test_sigkill_leaves_everything_up_to_the_last_chunk(tmp_path, node_processes
                                                    8.0, tmp_path / "p.json"),
                       tmp_path / "logs", name="pub")
     node_processes.append(pub)
-    assert wait_until(lambda: "subscribed to /k" in _log(recorder), 60), _log(recorder)
+    assert wait_until(lambda: "subscribed to /k" in recorder.logs(), 60), recorder.logs()
     time.sleep(3.0)
     killed_at = time.time_ns()
     os.killpg(recorder.pid, signal.SIGKILL)
@@ -207,15 +201,15 @@ def test_replay_with_clock_delivers_every_message_in_order(tmp_path, node_proces
     sub_args += ["--topic", "/clock:rosgraph_msgs/msg/Clock", "--expect", "1"]
     sub = NodeProcess("tests.bag_graph", sub_args, tmp_path / "logs", name="sub")
     node_processes.append(sub)
-    assert wait_until(lambda: "READY" in _log(sub), 60), _log(sub)
+    assert wait_until(lambda: "READY" in sub.logs(), 60), sub.logs()
     # /clock is asked for too: with --clock the player's clock replaces the recorded one
     player = NodeProcess("orchestrate", ["play", str(bag), "--clock", "--topics", *chosen,
                                          "/clock", "--wait-for-subscribers", "30"],
                          tmp_path / "logs", name="player")
     node_processes.append(player)
-    assert wait_until(lambda: not player.alive(), 90), _log(player)
-    assert player.popen.returncode == 0, _log(player)
-    assert "/clock from the bag is not replayed" in _log(player)
+    assert wait_until(lambda: not player.alive(), 90), player.logs()
+    assert player.popen.returncode == 0, player.logs()
+    assert "/clock from the bag is not replayed" in player.logs()
     got = _wait_file(tmp_path / "sub.json", sub, 60)
     for t in chosen:
         assert got[t] == expected[t], (t, len(got[t]), len(expected[t]))
@@ -235,7 +229,7 @@ def test_player_options_rate_offset_loop(tmp_path, node_processes):
                                           "--timeout", "40", "--grace", "1"],
                       tmp_path / "logs", name="sub")
     node_processes.append(sub)
-    assert wait_until(lambda: "READY" in _log(sub), 60)
+    assert wait_until(lambda: "READY" in sub.logs(), 60)
     player = NodeProcess("orchestrate", ["play", str(tmp_path / "bag"), "--topics", "/js",
                                          "--start-offset", "0.1", "--loop", "--rate", "2",
                                          "--wait-for-subscribers", "30"],
@@ -366,8 +360,8 @@ def test_use_sim_time_logs_clock_time(tmp_path, node_processes):
     node_processes.append(pub)
     _wait_file(tmp_path / "p.json", pub, 60)
     time.sleep(0.3)
-    assert recorder.stop(timeout=20) == 0, _log(recorder)
-    assert "sim time /clock found" in _log(recorder)
+    assert recorder.stop(timeout=20) == 0, recorder.logs()
+    assert "sim time /clock found" in recorder.logs()
     messages = list(BagReader(tmp_path / "bag").messages())
     assert messages
     # sim time runs from 0 to 399 s here; wall-clock times would be ~1.7e18 ns

@@ -205,7 +205,7 @@ def test_malformed_commands_are_dropped_with_a_warning_and_the_run_goes_on(tmp_p
     finally:
         proc.stop()
         controller.close()
-    log = proc.stderr_path.read_text() + proc.stdout_path.read_text()
+    log = proc.logs()
     assert code == 0, log[-2000:]
     assert "dropped wheel_torque_cmd" in log and "non-finite" in log, log[-2000:]
     assert "expected 3 values, got 2" in log, log[-2000:]
@@ -239,6 +239,47 @@ def test_realtime_counts_deadline_misses_without_commands(tmp_path):
     assert final["state"] == "finished" and final["mode"] == "realtime"
     assert int(final["deadline_misses"]) == 30   # every control period of 0.6 s at 50 Hz
     assert len(ctl.measurement_stamps[""]) >= 0.6 * 200 * 0.9   # 200 Hz (sim_node.yaml), paced
+
+
+@pytest.mark.ros
+def test_realtime_holds_t0_until_the_controller_answers(tmp_path):
+    """first_command_timeout: the plant is not left unactuated while the chain is silent at
+    the start. The controller answers t = 0 only after 0.5 s of wall time; the sim re-sends the
+    t = 0 measurement meanwhile, then runs in real time without a deadline miss, and the plant
+    did not move while held (tilted start, no disturbance: it would fall 1.7 deg in 0.5 s)."""
+    started = []
+
+    def late_at_first(t, q):
+        started.append(time.monotonic()) if not started else None
+        if t == 0 and time.monotonic() - started[0] < 0.5:
+            return None
+        return np.zeros(3)
+
+    ctl, proc, code = run_sim(tmp_path, "sim_hold", late_at_first, [
+        "mode:=realtime", "duration:=0.4", "first_command_timeout:=5.0", "disturbance:=none",
+        "initial_state:=[0.0, 0.0, 0.01, 0.0, 0.0]"])
+    assert code == 0, proc.logs()[-2000:]
+    stamps = ctl.measurement_stamps[""]
+    held = stamps[:stamps.index(5_000_000)]
+    assert held == [0] * len(held) and len(held) >= 4        # t = 0 re-sent while held
+    line = next(ln for ln in proc.logs().splitlines() if "answered t = 0" in ln)
+    assert float(line.split("within ")[1].split(" ms")[0]) >= 500.0
+    final = ctl.diagnostics[-1]
+    assert final["state"] == "finished" and int(final["deadline_misses"]) == 0
+    states = ctl.states()
+    assert states[0][0] == 0 and states[1][0] == 10_000_000
+    # 10 ms after the release, not 0.5 s after t = 0: the held plant had not started to fall
+    assert tilt_deg(states[1][1]) < math.degrees(0.01) + 0.05
+
+
+@pytest.mark.ros
+def test_realtime_hold_fails_when_no_controller_answers(tmp_path):
+    ctl, proc, code = run_sim(tmp_path, "sim_hold_silent", lambda t, q: None, [
+        "mode:=realtime", "duration:=0.4", "first_command_timeout:=1.0"])
+    assert code == 1, proc.logs()[-2000:]
+    assert "no command for t = 0 on ['/ballbot/wheel_torque_cmd'] within first_command_timeout" \
+        " = 1 s" in proc.logs()
+    assert set(ctl.measurement_stamps[""]) == {0}              # the plant never ran
 
 
 @pytest.mark.ros

@@ -78,6 +78,7 @@ class SimConfig:
     duration: float = 0.0
     resend_timeout: float = 0.1
     start_timeout: float = 0.0
+    first_command_timeout: float = 0.0
     min_ground_truth_subscribers: int = 0
     min_clock_subscribers: int = 0
     min_measurement_subscribers: int = 1
@@ -130,6 +131,9 @@ class SimConfig:
                 f"must be >= 0, got {self.min_clock_subscribers!r}")
         require(self.min_measurement_subscribers >= 1, "min_measurement_subscribers",
                 f"must be >= 1 (the plant's ESO), got {self.min_measurement_subscribers!r}")
+        require(self.first_command_timeout >= 0, "first_command_timeout",
+                f"must be >= 0 wall seconds (0 = start at once), got "
+                f"{self.first_command_timeout!r}")
         require(self.start_timeout >= 0, "start_timeout",
                 f"must be >= 0 wall seconds (0 = wait forever), got {self.start_timeout!r}")
 
@@ -201,6 +205,10 @@ describe(SimConfig, {
                                "this", "wall s", "(0, inf)"),
     "start_timeout": ParamDoc("give up when the peers are not there after this; 0 = wait "
                               "forever", "wall s", "[0, inf)"),
+    "first_command_timeout": ParamDoc("realtime: hold t = 0 (re-sending its measurement) until "
+                                      "every plant's controller has answered it, and fail after "
+                                      "this long; 0 = start the clock at once", "wall s",
+                                      "[0, inf)"),
     "min_ground_truth_subscribers": ParamDoc("wait for this many ground_truth/state "
                                              "subscribers before t = 0", "", "[0, inf)"),
     "min_clock_subscribers": ParamDoc("wait for this many /clock subscribers before t = 0", "",

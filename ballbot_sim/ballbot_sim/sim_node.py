@@ -24,7 +24,9 @@ ones, future stamps and stamps more than 1 s stale are dropped with a rate-limit
 Real time: a wall timer paces the plant; each valid command is held (zero-order) from the next
 measurement instant until a newer one arrives; a control period without a command stamped at or
 after its start is a deadline miss. A stale command is held, never replaced by zero torque: keeping
-balance is the controller's job.
+balance is the controller's job. With ``first_command_timeout`` > 0 (the orchestrator's runs) t = 0
+is held like a lockstep instant until every plant's controller has answered it, and the wall
+clock starts then; no answer within that many wall seconds fails the run.
 
 ``ground_truth/odom``: nav_msgs/Odometry of the true state, twist in ``base_link`` (the
 message's definition), covariances all zero: the ground truth is the plant's own state, exact
@@ -135,6 +137,7 @@ class SimNode(Node):
         self._resends = 0
         self._warned: dict[str, float] = {}
         self._running = False
+        self._holding = False            # real time: t = 0 held until every command came
         self._done = False
         self._wall_start = 0.0
         self._wall_created = time.monotonic()
@@ -170,11 +173,20 @@ class SimNode(Node):
         self._wall_start = time.monotonic()
         self.get_logger().info("peers found; starting at t = 0")
         self._publish_instant(0, self.core.x)
-        if self._lockstep:
+        # real time holds t = 0 like a lockstep instant until every controller has answered it:
+        # a chain that is not there yet (a late match, a stalled first step) would otherwise
+        # leave the plant unactuated under the disturbance (0.7 s of it once: the robot fell)
+        self._holding = not self._lockstep and self.config.first_command_timeout > 0
+        if self._lockstep or self._holding:
             period = min(self.config.resend_timeout / 2, 0.1)
             self._resend_timer = self.create_timer(period, self._check_resend)
         else:
-            self._rt_timer = self.create_timer(self.core.meas_ns / 1e9, self._realtime_tick)
+            self._start_clock()
+
+    def _start_clock(self) -> None:
+        """Real time: t = 0 is now on the wall clock; pace from here."""
+        self._wall_start = time.monotonic()
+        self._rt_timer = self.create_timer(self.core.meas_ns / 1e9, self._realtime_tick)
 
     # ---- publishing ---------------------------------------------------------------------------
     def _publish_instant(self, t_ns: int, states: np.ndarray) -> None:
@@ -270,7 +282,7 @@ class SimNode(Node):
                        f"dropped wheel_torque_cmd on {self._cmd_topics[i]}: {reason} "
                        f"({int(self._dropped[i])} dropped so far)")
             return
-        if self._lockstep:
+        if self._lockstep or self._holding:
             self._on_lockstep_command(i, stamp, u)
         else:
             self._on_realtime_command(i, stamp, u)
@@ -291,6 +303,9 @@ class SimNode(Node):
             return
         for j, p in enumerate(self._gate.take()):
             self.core.apply(j, p)
+        if self._holding:
+            self._release_hold()
+            return
         times, states = self.core.advance_control_period()
         if not self.core.finite():
             self._fail(f"plant state became non-finite before t = {times[-1] / 1e9:g} s")
@@ -318,9 +333,23 @@ class SimNode(Node):
         self._last_stamp[i] = stamp
         self._latest_u[i] = u
 
+    def _release_hold(self) -> None:
+        self._holding = False
+        self._resend_timer.cancel()
+        self._last_stamp[:] = 0          # t = 0 answered: no deadline miss for it
+        held = time.monotonic() - self._wall_start
+        self.get_logger().info(f"every controller answered t = 0 within {held * 1e3:.1f} ms; "
+                               "running in real time")
+        self._start_clock()
+
     # ---- loops --------------------------------------------------------------------------------
     def _check_resend(self) -> None:
         if not self._running or self._done:
+            return
+        if self._holding and time.monotonic() - self._wall_start > self.config.first_command_timeout:
+            silent = [self._cmd_topics[i] for i in self._gate.waiting()]
+            self._fail(f"no command for t = 0 on {silent} within first_command_timeout = "
+                       f"{self.config.first_command_timeout:g} s")
             return
         waiting = self._gate.resend_due(time.monotonic_ns())
         if waiting is None:

@@ -100,6 +100,10 @@ def node_argv(node: str, namespace: str, options: RunOptions, scenario_path: str
         # obstacles of t = 0 (seen); the recorder records /clock too
         robots = len(scenario.robot_specs)
         overrides.append(f"min_clock_subscribers:={3 * robots + (1 if options.bag else 0)}")
+        if options.realtime:
+            # the wall clock starts once every controller has answered t = 0: a chain silent
+            # for 0.7 s after the start once left the plant unactuated and the robot fell
+            overrides.append(f"first_command_timeout:={FIRST_COMMAND_TIMEOUT_S!r}")
     elif node == "eso_node":
         # estimates (and odom) at the control rate: the controller uses no others, and each
         # extra estimate costs the whole chain (lockstep paper_moving RTF 1.37 at 100 Hz
@@ -146,6 +150,10 @@ def bridge_argv(port: int) -> list[str]:
     """The Foxglove bridge on ``port`` (loopback only; ``foxglove_bridge --host`` is wider)."""
     return [sys.executable, "-m", "ballbot_msgs_py.bridge.foxglove_bridge", "--port", str(port),
             "--poll-interval", str(BRIDGE_POLL_S)]
+
+
+#: Wall seconds a real-time run's sim holds t = 0 for every controller's first command.
+FIRST_COMMAND_TIMEOUT_S = 10.0
 
 
 def recorder_argv(bag_dir: str) -> list[str]:
