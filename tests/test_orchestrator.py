@@ -237,6 +237,8 @@ def test_realtime_run_puts_the_chain_under_sched_fifo_once_it_runs(tmp_path):
         assert seen == {n: (os.SCHED_OTHER, 0) for n in modules}
         assert "warning: the control chain runs at the normal policy" in err
     assert summary["status"] == "completed" and summary["collision"] is False
+    # the run's sim held t = 0 for the chain's first command (first_command_timeout)
+    assert "every controller answered t = 0 within" in log.read_text()
     time.sleep(0.3)
     assert_no_leftovers()
 

@@ -52,6 +52,7 @@ class Controller:
         self.gt: dict[str, list[bytes]] = {ns: [] for ns in namespaces}
         self.joints: dict[str, list[bytes]] = {ns: [] for ns in namespaces}
         self.measurement_stamps: dict[str, list[int]] = {ns: [] for ns in namespaces}
+        self.gt_wall: dict[str, list[float]] = {ns: [] for ns in namespaces}  # arrival [s]
         self.diagnostics: list[dict[str, str]] = []
         self.pubs = {}
         self.skipped: set[tuple[str, int]] = set()
@@ -62,7 +63,8 @@ class Controller:
             self.node.create_subscription(JointState, pre + "ballbot/measurement",
                                           lambda m, ns=ns: self._on_measurement(ns, m), STREAM)
             self.node.create_subscription(JointState, pre + "ballbot/ground_truth/state",
-                                          self.gt[ns].append, STREAM, raw=True)
+                                          lambda b, ns=ns: self._on_truth(ns, b), STREAM,
+                                          raw=True)
             self.node.create_subscription(JointState, pre + "joint_states",
                                           self.joints[ns].append, STREAM, raw=True)
         self.node.create_subscription(
@@ -70,6 +72,10 @@ class Controller:
             lambda m: self.diagnostics.append(cv.diagnostic_values(m.status[0])), DIAGNOSTICS)
         self.executor = SingleThreadedExecutor()
         self.executor.add_node(self.node)
+
+    def _on_truth(self, ns: str, data: bytes) -> None:
+        self.gt[ns].append(data)
+        self.gt_wall[ns].append(time.monotonic())
 
     def _on_measurement(self, ns: str, msg: JointState) -> None:
         t, q = cv.parse_measurement(msg)
@@ -269,7 +275,11 @@ def test_realtime_holds_t0_until_the_controller_answers(tmp_path):
     states = ctl.states()
     assert states[0][0] == 0 and states[1][0] == 10_000_000
     # 10 ms after the release, not 0.5 s after t = 0: the held plant had not started to fall
+    assert tilt_deg(states[0][1]) == pytest.approx(math.degrees(0.01), abs=1e-9)
     assert tilt_deg(states[1][1]) < math.degrees(0.01) + 0.05
+    # t = 0's ground truth goes out at the release: 0.4 s of sim time take 0.4 s of wall time
+    # from it, and a run's real-time factor does not count the hold
+    assert 0.38 <= ctl.gt_wall[""][-1] - ctl.gt_wall[""][0] <= 0.5
 
 
 @pytest.mark.ros

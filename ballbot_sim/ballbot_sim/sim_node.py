@@ -25,8 +25,9 @@ Real time: a wall timer paces the plant; each valid command is held (zero-order)
 measurement instant until a newer one arrives; a control period without a command stamped at or
 after its start is a deadline miss. A stale command is held, never replaced by zero torque: keeping
 balance is the controller's job. With ``first_command_timeout`` > 0 (the orchestrator's runs) t = 0
-is held like a lockstep instant until every plant's controller has answered it, and the wall
-clock starts then; no answer within that many wall seconds fails the run.
+is held like a lockstep instant until every plant's controller has answered it; the wall clock
+starts and t = 0's ground truth goes out then. No answer within that many wall seconds fails
+the run.
 
 ``ground_truth/odom``: nav_msgs/Odometry of the true state, twist in ``base_link`` (the
 message's definition), covariances all zero: the ground truth is the plant's own state, exact
@@ -172,11 +173,16 @@ class SimNode(Node):
         self._running = True
         self._wall_start = time.monotonic()
         self.get_logger().info("peers found; starting at t = 0")
-        self._publish_instant(0, self.core.x)
         # real time holds t = 0 like a lockstep instant until every controller has answered it:
         # a chain that is not there yet (a late match, a stalled first step) would otherwise
-        # leave the plant unactuated under the disturbance (0.7 s of it once: the robot fell)
+        # leave the plant unactuated under the disturbance (0.7 s of it once: the robot fell).
+        # Its ground truth goes out at the release, so the run's wall time starts there.
         self._holding = not self._lockstep and self.config.first_command_timeout > 0
+        if self._holding:
+            self._publish_measurements(0, self.core.x)
+            self._gate.sent(time.monotonic_ns())
+        else:
+            self._publish_instant(0, self.core.x)
         if self._lockstep or self._holding:
             period = min(self.config.resend_timeout / 2, 0.1)
             self._resend_timer = self.create_timer(period, self._check_resend)
@@ -341,6 +347,7 @@ class SimNode(Node):
         self.get_logger().info(f"every controller answered t = 0 within {held * 1e3:.1f} ms; "
                                "running in real time")
         self._start_clock()
+        self._publish_truth(0, self.core.x)
 
     # ---- loops --------------------------------------------------------------------------------
     def _check_resend(self) -> None:
