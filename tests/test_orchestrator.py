@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from ballbot_msgs_py.orchestrator.supervisor import Supervisor, describe_exit, wait_any
+from ballbot_msgs_py.orchestrator.supervisor import Supervisor, abort_stacks, describe_exit, wait_any
 from tests.ros_harness import REPO, pids_of
 
 ORCH = [sys.executable, str(REPO / "orchestrate.py")]
@@ -63,7 +63,13 @@ def test_stop_all_escalates_and_kills_grandchildren(tmp_path):
     sup.stop_all(timeout=1.0)
     elapsed = time.monotonic() - t0
     assert polite.poll() == -signal.SIGINT or polite.poll() == 130 or polite.poll() == 1
-    assert stubborn.poll() == -signal.SIGKILL          # ignored SIGINT and SIGTERM
+    assert stubborn.poll() == -signal.SIGABRT          # ignored SIGINT and SIGTERM
+    assert sup.aborted == [stubborn]
+    # faulthandler wrote where it was: the main thread in time.sleep of the script's last line
+    stacks = abort_stacks(stubborn)
+    assert stacks.startswith("Fatal Python error: Aborted"), stubborn.log_tail(20)
+    assert "stubborn.py\", line 6 in <module>" in stacks, stacks
+    assert not list(tmp_path.rglob("core*"))           # and no core file
     assert elapsed < 6.0
     time.sleep(0.2)
     for pid in (stubborn.pid, parent.pid, polite.pid, grandchild):

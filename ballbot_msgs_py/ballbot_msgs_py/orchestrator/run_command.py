@@ -39,7 +39,8 @@ from ballbot_msgs_py.orchestrator.run_setup import (DISCOVERY_RANGES, RunOptions
 from ballbot_msgs_py.orchestrator.run_table import format_table
 from ballbot_msgs_py.orchestrator.startup import (StartupDeadline, missing_for_first_truth,
                                                   wait_ready, wait_recorder)
-from ballbot_msgs_py.orchestrator.supervisor import Supervisor, death_message, describe_exit
+from ballbot_msgs_py.orchestrator.supervisor import (Supervisor, abort_stacks, death_message,
+                                                     describe_exit)
 
 __all__ = ["RunOptions", "run", "raise_chain", "chain_priority", "chain_policies",
            "CONTROL_CHAIN", "EXIT_OK", "EXIT_NODE_FAILED", "EXIT_USAGE", "EXIT_INTERRUPTED"]
@@ -243,6 +244,13 @@ def _run(scenario, scenario_path, duration, options, env, out_dir, log_dir, stop
         executor.shutdown()
         monitor.destroy_node()
         rclpy.try_shutdown()
+    for child in sup.aborted:
+        # where it was stuck, for a report: a wedged process cannot say so itself
+        stacks = abort_stacks(child)
+        _print(f"orchestrate.py run: warning: {child.name} did not stop on SIGINT or SIGTERM "
+               "and was aborted; " + (f"its Python stacks then:\n{stacks}" if stacks else
+                                      "it wrote no Python stack (stopped, or not in Python yet)"),
+               file=sys.stderr)
     salvaged = salvage_bag(options.bag, recorder.poll()) if recorder is not None else None
     if salvaged:
         _print(f"orchestrate.py run: warning: {salvaged}", file=sys.stderr)
@@ -259,6 +267,8 @@ def _run(scenario, scenario_path, duration, options, env, out_dir, log_dir, stop
         summary["failure"] = failure
     if salvaged:
         summary["bag_reindexed"] = salvaged
+    if sup.aborted:
+        summary["aborted"] = [child.name for child in sup.aborted]
     if out_dir is not None:
         out_dir.mkdir(parents=True, exist_ok=True)
         (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")

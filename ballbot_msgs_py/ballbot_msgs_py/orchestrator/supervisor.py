@@ -5,7 +5,12 @@ stdout/stderr in ``LOG_DIR/<name>.log``, so that stopping a child also stops any
 and a terminal Ctrl-C reaches only the orchestrator, which then stops the children in order.
 
 Stopping escalates per process group: SIGINT (the nodes' clean shutdown), then SIGTERM, then
-SIGKILL, and finally SIGKILL to the group again so no grandchild survives.
+SIGABRT to the child itself, then SIGKILL to the group so no grandchild survives. Every child
+runs with ``PYTHONFAULTHANDLER=1`` and without core files, so the SIGABRT writes the Python
+stack of each of its threads to its log before it dies (faulthandler writes from the signal
+handler, without the GIL, so a child wedged inside a C call shows where):
+:meth:`Supervisor.stop_all` keeps the children it had to abort, and :func:`abort_stacks` reads
+their stacks back.
 
 Should the supervisor itself die (SIGKILL, the OOM killer), every child gets SIGTERM from the
 kernel (parent-death signal, :mod:`ballbot_msgs_py.lifeline`) and, through ``BALLBOT_PARENT_PID``,
@@ -17,6 +22,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import resource
 import signal
 import subprocess
 import time
@@ -37,6 +43,32 @@ def describe_exit(returncode: int | None) -> str:
             name = f"signal {-returncode}"
         return f"killed by {name} (exit code {returncode})"
     return f"exit code {returncode}"
+
+
+#: Wall seconds between a stubborn child's SIGABRT (its stacks to its log) and its SIGKILL.
+ABORT_GRACE_S = 0.5
+#: faulthandler's first line on a fatal signal: where a child's stacks start in its log.
+FAULTHANDLER_MARK = "Fatal Python error: Aborted"
+
+
+def abort_stacks(child: "Child", lines: int = 40) -> str:
+    """The Python stacks an aborted child wrote to its log ('' if none: it was stopped, or
+    wedged before the interpreter ran), at most ``lines`` lines."""
+    if child.log_path is None or not child.log_path.exists():
+        return ""
+    text = child.log_path.read_text(errors="replace")
+    start = text.rfind(FAULTHANDLER_MARK)
+    if start < 0:
+        return ""
+    return "\n".join(text[start:].strip().splitlines()[:lines])
+
+
+def _child_preexec(die_with_parent):
+    def preexec() -> None:
+        resource.setrlimit(resource.RLIMIT_CORE, (0, 0))   # the abort writes no core file
+        if die_with_parent is not None:
+            die_with_parent()
+    return preexec
 
 
 def death_message(child: "Child") -> str:
@@ -106,6 +138,7 @@ class Supervisor:
         self.cwd = cwd
         self.pass_fds = tuple(pass_fds)
         self.children: list[Child] = []
+        self.aborted: list[Child] = []   # children stop_all had to SIGABRT (stacks in their logs)
 
     def start(self, name: str, argv: Sequence[str], env: Mapping[str, str] | None = None,
               nice: int = 0) -> Child:
@@ -120,6 +153,7 @@ class Supervisor:
         if env:
             full_env.update(env)
         full_env[lifeline.PARENT_PID_ENV] = str(os.getpid())
+        full_env["PYTHONFAULTHANDLER"] = "1"
         log_path = None
         if self.log_dir is not None:
             log_path = self.log_dir / (name.strip("/").replace("/", "__") + ".log")
@@ -130,7 +164,8 @@ class Supervisor:
             popen = subprocess.Popen(list(argv), cwd=self.cwd, env=full_env, stdout=out,
                                      stderr=subprocess.STDOUT if out is not None else None,
                                      stdin=subprocess.DEVNULL, start_new_session=True,
-                                     preexec_fn=lifeline.die_with_parent(signal.SIGTERM),
+                                     preexec_fn=_child_preexec(
+                                         lifeline.die_with_parent(signal.SIGTERM)),
                                      pass_fds=self.pass_fds)
         finally:
             if out is not None:
@@ -153,12 +188,13 @@ class Supervisor:
 
     def stop_all(self, timeout: float = 3.0, order: Sequence[Child] | None = None,
                  timeouts: Mapping[str, float] | None = None) -> None:
-        """Stop children at once: SIGINT to all, then per child SIGTERM and SIGKILL.
+        """Stop children at once: SIGINT to all, then per child SIGTERM, SIGABRT and SIGKILL.
 
         Parameters
         ----------
         timeout : float
-            Wall seconds a child gets after SIGINT before SIGTERM; one more second before SIGKILL.
+            Wall seconds a child gets after SIGINT before SIGTERM; one more second before
+            SIGABRT (recorded in :attr:`aborted`), ``ABORT_GRACE_S`` more before SIGKILL.
         order : sequence of Child, optional
             The children to stop, signalled in this order (default: all, newest first).
         timeouts : {name: seconds}, optional
@@ -183,10 +219,17 @@ class Supervisor:
                     self._signal_group(c, signal.SIGTERM)
                     stage[id(c)] = 1
                 elif stage[id(c)] == 1 and now >= grace + 1.0:
-                    self._signal_group(c, signal.SIGKILL)
+                    try:
+                        os.kill(c.pid, signal.SIGABRT)   # the child only: its stacks
+                    except ProcessLookupError:
+                        pass
+                    self.aborted.append(c)
                     stage[id(c)] = 2
-            if all(stage[id(c)] == 2 for c in alive) and now > max(
-                    timeouts.get(c.name, timeout) for c in alive) + 2.0:
+                elif stage[id(c)] == 2 and now >= grace + 1.0 + ABORT_GRACE_S:
+                    self._signal_group(c, signal.SIGKILL)
+                    stage[id(c)] = 3
+            if all(stage[id(c)] == 3 for c in alive) and now > max(
+                    timeouts.get(c.name, timeout) for c in alive) + 2.0 + ABORT_GRACE_S:
                 break
             time.sleep(0.02)
         for c in children:  # grandchildren left in the group, and reap
