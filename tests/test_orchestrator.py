@@ -76,6 +76,23 @@ def test_stop_all_escalates_and_kills_grandchildren(tmp_path):
         assert not _alive(pid), f"pid {pid} survived"
 
 
+def test_abort_leaves_a_silent_child_s_stack_in_its_log(tmp_path):
+    """What a start-up timeout does to a node that never logged a line: SIGABRT, and the
+    stack of where it waits (here a blocking C call, which holds up no signal handler)."""
+    sup = Supervisor(tmp_path / "logs")
+    silent = sup.start("silent", _script(tmp_path, "silent", """
+        import select
+        select.select([], [], [], 60)
+    """))
+    time.sleep(1.0)
+    assert silent.log_tail(1) == ""
+    sup.abort([silent])
+    assert silent.poll() == -signal.SIGABRT and sup.aborted == [silent]
+    stacks = abort_stacks(silent)
+    assert "silent.py\", line 3 in <module>" in stacks, silent.log_tail(20)
+    sup.stop_all()
+
+
 def test_wait_any_reports_the_dead_child_and_its_exit_code(tmp_path):
     sup = Supervisor(tmp_path / "logs")
     sleeper = sup.start("sleeper", [sys.executable, "-c", "import time; time.sleep(60)"])

@@ -37,8 +37,9 @@ from ballbot_msgs_py.orchestrator.run_setup import (DISCOVERY_RANGES, RunOptions
                                                     check_params_file, child_env,
                                                     default_domain, node_argv, recorder_argv)
 from ballbot_msgs_py.orchestrator.run_table import format_table
-from ballbot_msgs_py.orchestrator.startup import (StartupDeadline, missing_for_first_truth,
-                                                  wait_ready, wait_recorder)
+from ballbot_msgs_py.orchestrator.startup import (STARTUP_TIMEOUT_PREFIX, StartupDeadline,
+                                                  missing_for_first_truth, wait_ready,
+                                                  wait_recorder)
 from ballbot_msgs_py.orchestrator.supervisor import (Supervisor, abort_stacks, death_message,
                                                      describe_exit)
 
@@ -231,6 +232,11 @@ def _run(scenario, scenario_path, duration, options, env, out_dir, log_dir, stop
             failure = _watch(monitor, sup, sim, stop, options, deadline, on_first_truth)
         interrupted = stop.signum is not None and failure is None
         _await_last_truth(monitor, duration if sim is not None and failure is None else None)
+        if failure is not None and failure.startswith(STARTUP_TIMEOUT_PREFIX):
+            # a node the start-up waited for in vain that has not logged a line is stuck before
+            # its handlers, where SIGINT or the default SIGTERM would end it without a word:
+            # abort it, so it writes where it is
+            sup.abort([c for c in sup.running() if c.name in failure and not c.log_tail(1)])
     finally:
         # Everyone at once (bounded exit time); the recorder gets longer to finalize the bag.
         sup.stop_all(timeout=1.5, order=list(reversed(nodes)) + ([recorder] if recorder else []),

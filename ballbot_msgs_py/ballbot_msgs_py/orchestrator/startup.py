@@ -26,6 +26,8 @@ from ballbot_msgs_py.orchestrator.run_monitor import RECORDER_PREFIX, SCENARIO_T
 from ballbot_msgs_py.orchestrator.supervisor import death_message
 
 DEFAULT_START_TIMEOUT_S = 60.0
+#: How a start-up deadline's failure begins (:meth:`StartupDeadline.describe`).
+STARTUP_TIMEOUT_PREFIX = "start-up timed out"
 #: Process names of a C tool chain at work (the driver and what it runs).
 COMPILER_NAMES = ("cc", "gcc", "cc1", "cc1plus", "clang", "as", "ld", "collect2", "lto1")
 #: How often the compiler scan of /proc runs [s].
@@ -104,7 +106,7 @@ class StartupDeadline:
 
     def describe(self) -> str:
         extra = f" (+ {self.compile_s:.0f} s compiling)" if self.compile_s >= 0.5 else ""
-        return f"start-up timed out after {self.timeout:g} s{extra}"
+        return f"{STARTUP_TIMEOUT_PREFIX} after {self.timeout:g} s{extra}"
 
     def _relay_notices(self) -> None:
         for child in self.supervisor.children:

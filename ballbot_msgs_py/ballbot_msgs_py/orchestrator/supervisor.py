@@ -181,6 +181,18 @@ class Supervisor:
         """Children that have ended, in start order."""
         return [c for c in self.children if c.poll() is not None]
 
+    def abort(self, children: Sequence[Child]) -> None:
+        """SIGABRT ``children`` (their stacks to their logs) and wait up to ABORT_GRACE_S."""
+        for c in children:
+            try:
+                os.kill(c.pid, signal.SIGABRT)
+            except ProcessLookupError:
+                continue
+            self.aborted.append(c)
+        deadline = time.monotonic() + ABORT_GRACE_S
+        while any(c.poll() is None for c in children) and time.monotonic() < deadline:
+            time.sleep(0.02)
+
     def stop(self, child: Child, timeout: float = 3.0) -> int | None:
         """Stop one child's process group (SIGINT, SIGTERM, SIGKILL); return its exit code."""
         self.stop_all(timeout, order=[child])
