@@ -256,7 +256,8 @@ def test_realtime_holds_t0_until_the_controller_answers(tmp_path):
     started = []
 
     def late_at_first(t, q):
-        started.append(time.monotonic()) if not started else None
+        if not started:
+            started.append(time.monotonic())
         if t == 0 and time.monotonic() - started[0] < 0.5:
             return None
         return np.zeros(3)

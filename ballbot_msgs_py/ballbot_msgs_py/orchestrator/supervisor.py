@@ -181,20 +181,26 @@ class Supervisor:
         """Children that have ended, in start order."""
         return [c for c in self.children if c.poll() is not None]
 
+    def _abort_one(self, child: Child) -> None:
+        """SIGABRT the child itself (its stacks to its log), once in :attr:`aborted`."""
+        try:
+            os.kill(child.pid, signal.SIGABRT)
+        except ProcessLookupError:
+            return
+        if child not in self.aborted:
+            self.aborted.append(child)
+
     def abort(self, children: Sequence[Child]) -> None:
         """SIGABRT ``children`` (their stacks to their logs) and wait up to ABORT_GRACE_S."""
         for c in children:
-            try:
-                os.kill(c.pid, signal.SIGABRT)
-            except ProcessLookupError:
-                continue
-            self.aborted.append(c)
+            self._abort_one(c)
         deadline = time.monotonic() + ABORT_GRACE_S
         while any(c.poll() is None for c in children) and time.monotonic() < deadline:
             time.sleep(0.02)
 
     def stop(self, child: Child, timeout: float = 3.0) -> int | None:
-        """Stop one child's process group (SIGINT, SIGTERM, SIGKILL); return its exit code."""
+        """Stop one child's process group (SIGINT, SIGTERM, SIGABRT, SIGKILL); return its exit
+        code."""
         self.stop_all(timeout, order=[child])
         return child.poll()
 
@@ -231,11 +237,7 @@ class Supervisor:
                     self._signal_group(c, signal.SIGTERM)
                     stage[id(c)] = 1
                 elif stage[id(c)] == 1 and now >= grace + 1.0:
-                    try:
-                        os.kill(c.pid, signal.SIGABRT)   # the child only: its stacks
-                    except ProcessLookupError:
-                        pass
-                    self.aborted.append(c)
+                    self._abort_one(c)
                     stage[id(c)] = 2
                 elif stage[id(c)] == 2 and now >= grace + 1.0 + ABORT_GRACE_S:
                     self._signal_group(c, signal.SIGKILL)
